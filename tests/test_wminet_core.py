@@ -11,7 +11,14 @@ from test_wminet_synth import synth_recording
 
 from wminet.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from wminet.config import WMINetConfig
-from wminet.inference import predict
+from wminet.inference import (
+    NumpyWMINet,
+    blas_threads,
+    load_inference_model,
+    predict,
+    predict_windows,
+    read_checkpoint_numpy,
+)
 from wminet.model import WMINet, n_parameters, wheel_separation, wminet_loss
 from wminet.windows import (
     fit_normalization,
@@ -238,6 +245,10 @@ def test_corrupted_truncated_foreign_checkpoints_refused(model, tmp_path):
     for name, msg in expect.items():
         with pytest.raises(CheckpointError, match=msg):
             load_checkpoint(tmp_path / f"{name}.pt")
+        # the torch-free reader accepts none of them and hands each to torch's loader: same errors
+        assert read_checkpoint_numpy(tmp_path / f"{name}.pt") is None
+        with pytest.raises(CheckpointError, match=msg):
+            load_inference_model(tmp_path / f"{name}.pt")
 
 
 def test_inference_batch_equals_per_window(model, rec):
@@ -251,3 +262,91 @@ def test_inference_batch_equals_per_window(model, rec):
             np.testing.assert_allclose(pr.displacement[w], d[0].double().numpy(), rtol=1e-4, atol=1e-6)
     np.testing.assert_allclose(pr.window_start, ws.t_start[:, 0])
     np.testing.assert_allclose(pr.window_displacement(0), pr.displacement[:, :, 0].sum(1))
+
+
+# --- the numpy forward pass and the torch-free checkpoint reader ---------------------------------
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {"frame": "v", "variance_head": True},  # the shipped layout, plus a variance head
+        {"frame": "n", "kernel_t": 3, "head_stride_t": 1, "fuse_stride_t": 3},  # other taps / strides
+        {"head_channels": (8, 12), "fuse_channels": 20, "kernel_t": 7, "head_stride_t": 3},
+    ],
+)
+def test_numpy_forward_equals_torch(kw, rec):
+    cfg = WMINetConfig(**kw)
+    torch.manual_seed(1)
+    model = WMINet(cfg, fit_normalization([make_windows(rec, cfg)])).eval()
+    with torch.no_grad():  # non-zero biases, so a bias or flatten-order slip cannot cancel out
+        for p in model.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    x1 = make_windows(rec, cfg, targets=False).x
+    x = np.concatenate([x1, x1[::-1]])[:300]  # 300 windows: two numpy chunks, one partial
+    with torch.inference_mode():
+        d_t, lv_t = model(torch.from_numpy(x))
+    d_n, lv_n = NumpyWMINet.from_torch(model)(x)
+    assert d_n.dtype == np.float32 and d_n.shape == (300, cfg.n_sub, 2, 2)
+    scale = float(d_t.abs().max())
+    assert scale > 1e-3  # a non-trivial output, so the comparison below means something
+    np.testing.assert_allclose(d_n, d_t.numpy(), rtol=0, atol=2e-5 * scale)
+    if cfg.variance_head:
+        np.testing.assert_allclose(lv_n, lv_t.numpy(), rtol=0, atol=2e-5 * float(lv_t.abs().max()))
+    else:
+        assert lv_n is None and lv_t is None
+
+
+def test_numpy_model_refuses_a_state_dict_of_another_shape(model):
+    state = {n: v.numpy() for n, v in model.state_dict().items()}
+    state["fc.1.weight"] = state["fc.1.weight"][:, :-1]
+    with pytest.raises(ValueError, match="does not fit the config"):
+        NumpyWMINet(model.config, model.normalization, state)
+    with pytest.raises(ValueError, match="expects"):
+        NumpyWMINet.from_torch(model)(np.zeros((2, 100, 12), np.float32))
+
+
+def test_torch_free_reader_equals_torch_loader(model, rec, tmp_path):
+    p = save_checkpoint(model, tmp_path / "m.pt", meta={"note": "x"})
+    obj = read_checkpoint_numpy(p)
+    assert obj is not None and obj["meta"] == {"note": "x"} and obj["kind"] == "model"
+    ref = {n: v.numpy() for n, v in model.state_dict().items()}
+    assert set(obj["tensors"]) == set(ref)
+    for n, v in ref.items():
+        assert obj["tensors"][n].dtype == v.dtype
+        np.testing.assert_array_equal(obj["tensors"][n], v)
+    nm = load_inference_model(p)
+    assert nm.config == model.config and nm.normalization == model.normalization
+    a, b = predict(model, rec), predict(p, rec)  # torch model vs checkpoint path (numpy path)
+    assert b.variance is not None and a.variance is not None
+    tol = 1e-5 * np.abs(a.displacement).max()
+    np.testing.assert_allclose(b.displacement, a.displacement, rtol=0, atol=tol)
+    np.testing.assert_allclose(b.variance, a.variance, rtol=1e-4)
+    np.testing.assert_array_equal(b.t_start, a.t_start)
+
+
+def test_predict_windows_batches_and_restores_training_mode(model, rec):
+    ws1 = make_windows(rec, model.config, targets=False)
+    ws = dataclasses.replace(ws1, x=np.concatenate([ws1.x, ws1.x[::-1]]))
+    assert len(ws) > 256  # more than one torch batch
+    model.train()
+    d, v = predict_windows(model, ws)
+    assert model.training
+    model.eval()
+    with torch.inference_mode():
+        d1, lv1 = model(torch.from_numpy(ws.x))  # one call over every window
+    np.testing.assert_allclose(d, d1.double().numpy(), rtol=0, atol=1e-6)
+    np.testing.assert_allclose(v, np.exp(lv1.double().numpy()), rtol=1e-5)
+
+
+def test_blas_threads_is_scoped_to_the_block():
+    from wminet.inference import _openblas_local_setter
+
+    setter = _openblas_local_setter()
+    if setter is None:
+        pytest.skip("numpy is not linked to its bundled OpenBLAS here")
+    before = setter(1)
+    setter(before)  # read the current value, put it back
+    with blas_threads(1):
+        assert setter(1) == 1
+    assert setter(before) == before
