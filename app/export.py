@@ -8,6 +8,11 @@ recordings and checkpoints.
 path, the stream is flushed and disconnected (which writes the footer / manifest), the file is read
 back and checked with :class:`rerun.chunk.RrdReader` (a truncated file fails there), and only then is
 it renamed into place.
+
+The stream handed to ``fill`` is a :class:`DeferringStream`: nobody watches the file while it is
+written, so loggers may hold rows back and send them as a few large batches (each ``send_columns``
+call has a fixed cost). They register a flush hook; ``write_rrd`` flushes the stream after ``fill``,
+which sends everything held back before the file is closed.
 """
 
 from __future__ import annotations
@@ -21,7 +26,8 @@ from typing import Any
 
 from recordings.atomic import atomic_path, atomic_write_bytes, atomic_write_text
 
-__all__ = ["atomic_path", "atomic_write_bytes", "atomic_write_text", "write_rrd", "verify_rrd"]
+__all__ = ["atomic_path", "atomic_write_bytes", "atomic_write_text", "write_rrd", "verify_rrd",
+           "DeferringStream"]
 
 log = logging.getLogger(__name__)
 
@@ -70,6 +76,31 @@ def verify_rrd(path: str | os.PathLike[str]) -> RrdSummary:
     return RrdSummary(path=p, size_bytes=p.stat().st_size, rows=rows, recording_id=recs[0].recording_id)
 
 
+class DeferringStream:
+    """A :class:`rerun.RecordingStream` whose :meth:`flush` first runs registered hooks.
+
+    Everything else is forwarded to the wrapped stream unchanged (``log``, ``send_columns``,
+    ``to_native`` for ``recording=`` arguments, ...). A logger that finds :meth:`add_flush_hook` may
+    buffer rows and send them from its hook (see :class:`app.rerun_log.RerunLogger`).
+    """
+
+    def __init__(self, stream: Any) -> None:
+        self.stream = stream
+        self._hooks: list[Callable[[], None]] = []
+
+    def add_flush_hook(self, hook: Callable[[], None]) -> None:
+        """Call ``hook()`` (in registration order) at every :meth:`flush`, before the stream flushes."""
+        self._hooks.append(hook)
+
+    def flush(self, *args: Any, **kwargs: Any) -> None:
+        for hook in self._hooks:
+            hook()
+        self.stream.flush(*args, **kwargs)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.stream, name)
+
+
 def write_rrd(
     path: str | os.PathLike[str],
     fill: Callable[[Any], None],
@@ -77,24 +108,28 @@ def write_rrd(
     application_id: str = "wekf",
     recording_id: str | None = None,
     blueprint: Any | None = None,
+    deferred: bool = True,
 ) -> RrdSummary:
     """Create a Rerun recording, let ``fill(rec)`` log into it, and publish it atomically at ``path``.
 
     ``fill`` receives a fresh :class:`rerun.RecordingStream` already saving to a temp file in the
-    target directory. The stream is flushed and disconnected (footer written), verified with
-    :func:`verify_rrd`, fsynced and renamed. On any failure nothing appears at ``path``.
+    target directory -- wrapped in a :class:`DeferringStream` unless ``deferred=False`` (then loggers
+    send every call at once, as on a live stream). The stream is flushed (flush hooks first) and
+    disconnected (footer written), verified with :func:`verify_rrd`, fsynced and renamed. On any
+    failure nothing appears at ``path``.
     """
     import rerun as rr
 
     target = Path(path)
     with atomic_path(target, suffix=".rrd") as tmp:
-        rec = rr.RecordingStream(application_id, recording_id=recording_id)
+        raw = rr.RecordingStream(application_id, recording_id=recording_id)
+        rec: Any = DeferringStream(raw) if deferred else raw
         try:
-            rec.save(tmp, default_blueprint=blueprint)
+            raw.save(tmp, default_blueprint=blueprint)
             fill(rec)
-            rec.flush()
+            rec.flush()  # deferring: the hooks send what loggers held back
         finally:
-            rec.disconnect()  # closes the file sink: writes the footer
+            raw.disconnect()  # closes the file sink: writes the footer
         summary = verify_rrd(tmp)
     log.info("wrote %s (%.1f MB, %d entities)", target, summary.size_bytes / 1e6, len(summary.rows))
     return RrdSummary(path=target, size_bytes=summary.size_bytes, rows=summary.rows,

@@ -13,6 +13,7 @@ effects and are tested on their own.
 
 from __future__ import annotations
 
+import functools
 import logging
 from dataclasses import dataclass, field
 from typing import Any
@@ -105,7 +106,7 @@ def ellipse_points(center_en: np.ndarray, P_en: np.ndarray, k_sigma: float, n: i
     ang = np.linspace(0.0, 2.0 * np.pi, n + 1)
     unit = np.stack([np.cos(ang), np.sin(ang)], axis=-1)  # (n+1, 2)
     scaled = unit[None, :, :] * radii[:, None, :]  # (M, n+1, 2)
-    pts = np.einsum("mij,mkj->mki", V, scaled) + center_en[:, None, :]
+    pts = scaled @ np.swapaxes(V, -1, -2) + center_en[:, None, :]  # rows: V @ scaled point
     pts[:, -1] = pts[:, 0]
     return pts
 
@@ -148,6 +149,53 @@ def decimate_times(t: np.ndarray, rate_hz: float, last_t: float) -> np.ndarray:
     return np.flatnonzero(b != prev).astype(np.int64)
 
 
+# --- arrow fast paths ------------------------------------------------------------------------------
+# Many strips per batch: building the arrow list array from one flat point array and its offsets costs
+# a few numpy calls, where Rerun's generic converter walks the strips one by one in Python.
+
+
+@functools.cache
+def _list_types() -> tuple[Any, Any]:
+    """Arrow types of ``LineStrip3D`` (list of f32 x3) and ``GeoLineString`` (list of f64 x2) batches.
+
+    Taken from Rerun's own converters once, so a hand-built array is accepted as-is by the archetypes.
+    """
+    import rerun as rr
+
+    strip = rr.components.LineStrip3DBatch([np.zeros((2, 3))]).as_arrow_array().type
+    geo = rr.components.GeoLineStringBatch([np.zeros((2, 2))]).as_arrow_array().type
+    return strip, geo
+
+
+def _list_array(points: np.ndarray, offsets: np.ndarray, list_type: Any, dtype: type) -> Any:
+    """An arrow list-of-fixed-size-list array: strip j is ``points[offsets[j]:offsets[j+1]]``."""
+    import pyarrow as pa
+
+    pts = np.ascontiguousarray(points, dtype=dtype)
+    inner = pa.FixedSizeListArray.from_arrays(pa.array(pts.reshape(-1)), type=list_type.value_type)
+    return pa.ListArray.from_arrays(pa.array(np.asarray(offsets, dtype=np.int32)), inner, type=list_type)
+
+
+def piece_indices(ends: np.ndarray, has_prev: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Point indices and offsets of track pieces that join up.
+
+    Points are indexed in ``Q = [prev, p0, p1, ...]`` if ``has_prev`` else ``Q = [p0, p1, ...]``.
+    Piece j covers samples ``[ends[j-1], ends[j])`` and starts with the sample (or ``prev``) before it,
+    so consecutive pieces share their joint. Returns ``(idx, offsets)``: piece j is
+    ``Q[idx[offsets[j]:offsets[j+1]]]``.
+    """
+    ends = np.asarray(ends, dtype=np.int64)
+    a = np.concatenate([[0], ends[:-1]])
+    if has_prev:
+        starts, stops = a, ends + 1
+    else:
+        starts, stops = np.maximum(a - 1, 0), ends
+    lengths = stops - starts
+    offsets = np.concatenate([[0], np.cumsum(lengths)])
+    idx = np.arange(offsets[-1]) + np.repeat(starts - offsets[:-1], lengths)
+    return idx, offsets
+
+
 # --- the logger ------------------------------------------------------------------------------------
 
 
@@ -161,12 +209,17 @@ class LayoutConfig:
     track_segment_s: float = 1.0  # a track is logged as line-strip pieces of this span
     imu_decimation: int = 1  # log every k-th IMU sample (1: all)
     ellipse_points: int = 36
+    # On a deferring stream (``write_rrd``): send buffered rows once they span this much recording time
+    # (bounds the memory held back; larger batches mean fewer, cheaper ``send_columns`` calls).
+    defer_batch_s: float = 120.0
 
     def __post_init__(self) -> None:
         if self.k_sigma <= 0 or self.cov_rate_hz <= 0 or self.position_rate_hz <= 0:
             raise ValueError("k_sigma, cov_rate_hz and position_rate_hz must be positive")
         if self.track_segment_s <= 0 or self.imu_decimation < 1:
             raise ValueError("track_segment_s must be positive and imu_decimation >= 1")
+        if not self.defer_batch_s > 0:
+            raise ValueError("defer_batch_s must be positive")
 
 
 @dataclass
@@ -174,9 +227,22 @@ class _Cursor:
     """Per-stream logging progress (what has been sent already)."""
 
     last_point: np.ndarray | None = None  # last track point (continuity between pieces)
-    last_geo: np.ndarray | None = None
     last_cov_t: float = -np.inf
     last_pos_t: float = -np.inf
+
+
+@dataclass
+class _Pending:
+    """Rows held back on a deferring stream, in call order (consecutive slices)."""
+
+    rec_until: float | None = None  # log_recording target not sent yet
+    runs: dict[str, list[tuple[np.ndarray, ...]]] = field(default_factory=dict)  # t, p_n, P_pp, err_t, err
+    updates: dict[str, list[tuple[Any, ...]]] = field(default_factory=dict)  # t, kind, nis, dof, z_n
+    events: list[tuple[np.ndarray, list[str], list[str]]] = field(default_factory=list)
+    t_hi: float = -np.inf  # newest time held back
+
+    def empty(self) -> bool:
+        return self.rec_until is None and not self.runs and not self.updates and not self.events
 
 
 @dataclass
@@ -186,19 +252,38 @@ class RerunLogger:
     Call :meth:`log_static` once, then :meth:`log_recording` / :meth:`log_run` / :meth:`log_updates`
     / :meth:`log_events` with consecutive, non-overlapping time slices. Not thread safe: the engine
     thread owns it.
+
+    Deferring: on a stream that offers ``add_flush_hook`` (the file stream of
+    :func:`app.export.write_rrd`, which nobody watches while it is written), the logger registers
+    :meth:`flush` there and holds rows back, sending them as a few large batches: every
+    ``config.defer_batch_s`` of recording time and when the stream is flushed. Each ``send_columns``
+    call has a fixed cost (~0.5 ms) that dominated the headless replay when the engine logged 5-second
+    slices. The rows are the same either way, except that track pieces are no longer cut at slice
+    boundaries. On any other stream (live viewing) every call sends at once.
     """
 
     rec: Any  # rerun.RecordingStream
     recording: Recording
     runs: tuple[str, ...]
     config: LayoutConfig = field(default_factory=LayoutConfig)
-    _rec_t: float = field(default=-np.inf, init=False)
+    _rec_t: float = field(default=-np.inf, init=False)  # recording streams sent up to here
     _cursors: dict[str, _Cursor] = field(default_factory=dict, init=False)
 
     def __post_init__(self) -> None:
         self._cursors = {name: _Cursor() for name in (*self.runs, "__gt__")}
         self._nis_bound_cache: dict[int, float] = {}
         self._styled: set[tuple[str, str]] = set()
+        self._rec_req = -np.inf  # recording streams requested up to here (== _rec_t unless deferring)
+        self._pending = _Pending()
+        self._gt_en: tuple[np.ndarray, np.ndarray] | None = None
+        try:  # held-back rows are measured from here
+            self._drained_t = float(self.recording.t_start)
+        except ValueError:  # a recording without any samples
+            self._drained_t = -np.inf
+        hook = getattr(self.rec, "add_flush_hook", None)
+        self.deferred = callable(hook)
+        if self.deferred:
+            hook(self.flush)
 
     # -- helpers
     def _tcol(self, t: np.ndarray) -> Any:
@@ -219,6 +304,37 @@ class RerunLogger:
         assert o is not None
         lat, lon, _ = enu_to_geodetic(p_n, o.lat_deg, o.lon_deg, o.h_m)
         return np.stack([lat, lon], axis=-1)
+
+    def _hold(self, t_hi: float) -> None:
+        """Note the newest held-back time; send everything once the held rows span a whole batch."""
+        self._pending.t_hi = max(self._pending.t_hi, t_hi)
+        if self._pending.t_hi - self._drained_t >= self.config.defer_batch_s:
+            self.flush()
+
+    def flush(self) -> None:
+        """Send every held-back row (no-op when not deferring or nothing is held)."""
+        pend = self._pending
+        if pend.empty():
+            return
+        self._pending = _Pending()
+        if np.isfinite(pend.t_hi):
+            self._drained_t = pend.t_hi
+        if pend.rec_until is not None:
+            self._send_recording(pend.rec_until)
+        for run, parts in pend.runs.items():
+            t, p, P, et, e = (np.concatenate([x[i] for x in parts]) for i in range(5))
+            self._send_run(run, t, p, P, et, e)
+        for run, uparts in pend.updates.items():
+            t, kind, nis, dof = (np.concatenate([x[i] for x in uparts]) for i in range(4))
+            if all(x[4] is None for x in uparts):
+                z = None
+            else:
+                z = np.concatenate([x[4] if x[4] is not None else np.full((len(x[0]), 3), np.nan)
+                                    for x in uparts])
+            self._send_updates(run, t, kind, nis, dof, z)
+        if pend.events:
+            self._send_events(np.concatenate([e[0] for e in pend.events]),
+                              [s for e in pend.events for s in e[1]], [s for e in pend.events for s in e[2]])
 
     # -- static
     def log_static(self) -> None:
@@ -270,6 +386,16 @@ class RerunLogger:
     # -- recording streams
     def log_recording(self, t_until: float) -> None:
         """GT, GNSS fixes and every IMU's signals with time in (previous call, ``t_until``]."""
+        if t_until <= self._rec_req:
+            return
+        self._rec_req = t_until
+        if self.deferred:
+            self._pending.rec_until = t_until
+            self._hold(t_until)
+        else:
+            self._send_recording(t_until)
+
+    def _send_recording(self, t_until: float) -> None:
         import rerun as rr
 
         t0 = self._rec_t
@@ -277,13 +403,15 @@ class RerunLogger:
             return
         R = self.recording
         for imu_id, s in R.imus.items():
-            sel = np.flatnonzero((s.t > t0) & (s.t <= t_until))
+            a, b = np.searchsorted(s.t, [t0, t_until], side="right")
+            sel = np.arange(a, b)
             if self.config.imu_decimation > 1:
                 sel = sel[(sel % self.config.imu_decimation) == 0]
             if sel.size == 0:
                 continue
-            self._send(imu_acc(imu_id), s.t[sel], rr.Scalars.columns(scalars=s.f_s[sel]))
-            self._send(imu_gyro(imu_id), s.t[sel], rr.Scalars.columns(scalars=s.w_s[sel]))
+            ts = s.t[sel]
+            self._send(imu_acc(imu_id), ts, rr.Scalars.columns(scalars=s.f_s[sel]))
+            self._send(imu_gyro(imu_id), ts, rr.Scalars.columns(scalars=s.w_s[sel]))
         g = R.gnss
         if g is not None:
             sel = np.flatnonzero((g.t > t0) & (g.t <= t_until))
@@ -306,22 +434,19 @@ class RerunLogger:
         cur = self._cursors[key]
         p2 = flat(p_n)
         ends = segment_bounds(t, self.config.track_segment_s)
-        starts = np.concatenate([[0], ends[:-1]])
-        strips: list[np.ndarray] = []
-        for a, b in zip(starts, ends, strict=True):
-            piece = p2[a:b]
-            prev = cur.last_point if a == 0 else p2[a - 1]
-            if prev is not None:
-                piece = np.vstack([prev[None, :], piece])
-            strips.append(piece)
+        has_prev = cur.last_point is not None
+        idx, offsets = piece_indices(ends, has_prev)
+        Q = np.vstack([cur.last_point[None, :], p2]) if cur.last_point is not None else p2
+        pts = Q[idx]
         cur.last_point = p2[-1].copy()
         times = t[ends - 1]
-        lengths = np.array([len(s) for s in strips])
-        ones = np.ones(len(strips), dtype=np.int64)  # one strip per row
+        ones = np.ones(len(ends), dtype=np.int64)  # one strip per row
+        strip_t, geo_t = _list_types()
+        strips = _list_array(pts, offsets, strip_t, np.float32)
         self._send(path, times, rr.LineStrips3D.columns(strips=strips).partition(ones))
         if geo_path is not None:
             # GeoLineStrings take (lat, lon) pairs; one line string per piece.
-            geo = np.split(self._geo(np.concatenate(strips, axis=0)), np.cumsum(lengths)[:-1])
+            geo = _list_array(self._geo(pts), offsets, geo_t, np.float64)
             self._send(geo_path, times, rr.GeoLineStrings.columns(line_strings=geo).partition(ones))
 
     # -- runs
@@ -329,15 +454,42 @@ class RerunLogger:
         """A slice of one run's per-epoch history: track, position marker, covariance, error vs GT.
 
         ``t`` (N,), ``p_n`` (N, 3), ``P_pp`` (N, 3, 3) or (N, 2, 2) position covariance.
-        Returns the horizontal error series that was logged (or ``None`` without truth).
+        Returns the horizontal error series that was (or, deferring, will be) logged, or ``None``
+        without truth.
         """
-        import rerun as rr
-
-        t = np.asarray(t, dtype=float)
+        t = np.array(t, dtype=float)  # copies: held-back rows must not change with the caller's arrays
         if t.size == 0:
             return None
-        p_n = np.asarray(p_n, dtype=float)
-        P_pp = np.asarray(P_pp, dtype=float)
+        p_n = np.array(p_n, dtype=float)
+        P_pp = np.array(np.asarray(P_pp, dtype=float)[:, :2, :2])
+        ee = self._error(t, p_n)
+        et, err = ee if ee is not None else (np.zeros(0), np.zeros(0))
+        if self.deferred:
+            self._pending.runs.setdefault(run, []).append((t, p_n, P_pp, et, err))
+            self._hold(float(t[-1]))
+        else:
+            self._send_run(run, t, p_n, P_pp, et, err)
+        return None if ee is None else err
+
+    def _error(self, t: np.ndarray, p_n: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """Epoch times inside the truth span and the horizontal error there (truth interpolated)."""
+        gt = self.recording.truth
+        if gt is None or len(gt) < 2:
+            return None
+        inside = (t >= gt.t[0]) & (t <= gt.t[-1])
+        if not inside.any():
+            return None
+        tt = t[inside]
+        if self._gt_en is None:  # contiguous E and N columns once (np.interp copies strided ones per call)
+            self._gt_en = (np.ascontiguousarray(gt.p_n[:, 0], dtype=float),
+                           np.ascontiguousarray(gt.p_n[:, 1], dtype=float))
+        e = np.stack([np.interp(tt, gt.t, col) for col in self._gt_en], axis=-1) - p_n[inside, :2]
+        return tt, np.hypot(e[:, 0], e[:, 1])
+
+    def _send_run(self, run: str, t: np.ndarray, p_n: np.ndarray, P_pp: np.ndarray, err_t: np.ndarray,
+                  err: np.ndarray) -> None:
+        import rerun as rr
+
         cur = self._cursors[run]
         cfg = self.config
         self._log_track(run_track(run), map_run(run) if self.has_geo else None, run, t, p_n)
@@ -350,23 +502,16 @@ class RerunLogger:
         idx = decimate_times(t, cfg.cov_rate_hz, cur.last_cov_t)
         if idx.size:
             pts2 = ellipse_points(p_n[idx, :2], P_pp[idx, :2, :2], cfg.k_sigma, cfg.ellipse_points)
-            z = np.zeros(pts2.shape[:2] + (1,))
-            pts3 = np.concatenate([pts2, z], axis=-1)
-            ones = np.ones(len(pts3), dtype=np.int64)
-            self._send(run_cov(run), t[idx], rr.LineStrips3D.columns(strips=list(pts3)).partition(ones))
+            m, k = pts2.shape[:2]
+            pts3 = np.zeros((m * k, 3), dtype=np.float32)
+            pts3[:, :2] = pts2.reshape(-1, 2)
+            strips = _list_array(pts3, np.arange(m + 1) * k, _list_types()[0], np.float32)
+            ones = np.ones(m, dtype=np.int64)
+            self._send(run_cov(run), t[idx], rr.LineStrips3D.columns(strips=strips).partition(ones))
             cur.last_cov_t = float(t[idx[-1]])
         # horizontal error against GT
-        gt = self.recording.truth
-        if gt is None or len(gt) < 2:
-            return None
-        inside = (t >= gt.t[0]) & (t <= gt.t[-1])
-        if not inside.any():
-            return None
-        tt = t[inside]
-        e = np.stack([np.interp(tt, gt.t, gt.p_n[:, i]) for i in range(2)], axis=-1) - p_n[inside, :2]
-        err = np.hypot(e[:, 0], e[:, 1])
-        self._send(run_error(run), tt, rr.Scalars.columns(scalars=err))
-        return err
+        if err_t.size:
+            self._send(run_error(run), err_t, rr.Scalars.columns(scalars=err))
 
     def log_updates(self, run: str, t: np.ndarray, kind: np.ndarray, nis: np.ndarray, dof: np.ndarray,
                     z_n: np.ndarray | None = None) -> None:
@@ -375,24 +520,35 @@ class RerunLogger:
         ``kind`` holds ``"gnss"`` / ``"wminet"`` (other kinds are logged under their own name);
         ``z_n`` (N, 3) positions to draw for WMINet updates (NaN rows are skipped).
         """
-        import rerun as rr
-
-        t = np.asarray(t, dtype=float)
+        t = np.array(t, dtype=float)
         if t.size == 0:
             return
-        kind = np.asarray(kind)
-        nis = np.asarray(nis, dtype=float)
-        dof = np.asarray(dof, dtype=int)
+        kind = np.array(kind)
+        nis = np.array(nis, dtype=float)
+        dof = np.array(dof, dtype=int)
+        z = None if z_n is None else np.array(z_n, dtype=float).reshape(-1, 3)
+        if not (kind.shape == nis.shape == dof.shape == t.shape and (z is None or len(z) == t.size)):
+            raise ValueError(f"log_updates({run!r}): t, kind, nis, dof (and z_n) need one row per update")
+        if self.deferred:
+            self._pending.updates.setdefault(run, []).append((t, kind, nis, dof, z))
+            self._hold(float(t.max()))
+        else:
+            self._send_updates(run, t, kind, nis, dof, z)
+
+    def _send_updates(self, run: str, t: np.ndarray, kind: np.ndarray, nis: np.ndarray, dof: np.ndarray,
+                      z_n: np.ndarray | None) -> None:
+        import rerun as rr
+
         for k in np.unique(kind):
             sel = np.flatnonzero((kind == k) & np.isfinite(nis))
             if sel.size == 0:
                 continue
             self._style_nis(run, str(k))
-            bounds = np.array([self._bound(int(d)) for d in dof[sel]])
+            dofs, inv = np.unique(dof[sel], return_inverse=True)
+            bounds = np.array([self._bound(int(d)) for d in dofs])[inv]
             self._send(run_nis(run, str(k)), t[sel], rr.Scalars.columns(scalars=nis[sel]))
             self._send(run_nis_bound(run, str(k)), t[sel], rr.Scalars.columns(scalars=bounds))
         if z_n is not None:
-            z_n = np.asarray(z_n, dtype=float)
             sel = np.flatnonzero((kind == "wminet") & np.all(np.isfinite(z_n), axis=-1))
             if sel.size:
                 self._send(run_wminet(run), t[sel], rr.Points3D.columns(positions=flat(z_n[sel])))
@@ -404,13 +560,20 @@ class RerunLogger:
 
     def log_events(self, t: np.ndarray, text: list[str], level: list[str] | None = None) -> None:
         """Text log rows (toggles, rejected updates, outages) at their recording times."""
-        import rerun as rr
-
-        t = np.asarray(t, dtype=float)
+        t = np.array(t, dtype=float)
         if t.size == 0:
             return
-        lv = level if level is not None else ["INFO"] * len(text)
-        self._send(EVENTS, t, rr.TextLog.columns(text=list(text), level=list(lv)))
+        lv = list(level) if level is not None else ["INFO"] * len(text)
+        if self.deferred:
+            self._pending.events.append((t, list(text), lv))
+            self._hold(float(t.max()))
+        else:
+            self._send_events(t, list(text), lv)
+
+    def _send_events(self, t: np.ndarray, text: list[str], level: list[str]) -> None:
+        import rerun as rr
+
+        self._send(EVENTS, t, rr.TextLog.columns(text=text, level=level))
 
 
 # --- blueprint -------------------------------------------------------------------------------------

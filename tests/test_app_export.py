@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import rerun as rr
 
-from app.export import RrdVerifyError, atomic_write_bytes, verify_rrd, write_rrd
+from app.export import DeferringStream, RrdVerifyError, atomic_write_bytes, verify_rrd, write_rrd
 
 
 def _leftovers(d):
@@ -72,3 +72,29 @@ def test_verify_rejects_truncated(tmp_path):
     bad.write_bytes(data[:-16])
     with pytest.raises(RrdVerifyError):
         verify_rrd(bad)
+
+
+def test_write_rrd_runs_flush_hooks_before_closing(tmp_path):
+    """Rows a logger holds back and sends from its flush hook end up in the verified file."""
+    t = np.arange(300) * 0.1
+    calls = []
+
+    def fill(rec):
+        assert isinstance(rec, DeferringStream) and rec.stream.get_recording_id() == "hooked"
+
+        def hook():
+            calls.append("hook")
+            rec.send_columns("late", indexes=[rr.TimeColumn("time", duration=t)],
+                             columns=rr.Scalars.columns(scalars=np.cos(t)))
+
+        rec.add_flush_hook(hook)
+        rec.log("early", rr.Scalars([1.0]))
+
+    s = write_rrd(tmp_path / "h.rrd", fill, recording_id="hooked")
+    assert calls == ["hook"]
+    assert s.rows["/late"] == 300
+
+    def plain(rec):
+        assert not hasattr(rec, "add_flush_hook")  # deferred=False: the SDK's own stream
+
+    write_rrd(tmp_path / "p.rrd", plain, deferred=False)

@@ -91,3 +91,123 @@ def test_incremental_logging_reads_back(tmp_path):
     assert np.isclose(e0[:, 0].max() - e0[:, 0].min(), 6.0, atol=1e-3)
     # map layer present because the recording has an origin
     assert s.rows["/map/gnss"] == len(R.gnss)
+
+
+def test_piece_indices_share_joints():
+    ends = np.array([3, 5, 9])
+    idx, off = L.piece_indices(ends, has_prev=False)
+    pieces = [idx[off[j]:off[j + 1]].tolist() for j in range(3)]
+    assert pieces == [[0, 1, 2], [2, 3, 4], [4, 5, 6, 7, 8]]
+    # with the previous slice's last point prepended (index 0), sample i is at index i + 1
+    idx, off = L.piece_indices(ends, has_prev=True)
+    pieces = [idx[off[j]:off[j + 1]].tolist() for j in range(3)]
+    assert pieces == [[0, 1, 2, 3], [3, 4, 5], [5, 6, 7, 8, 9]]
+
+
+class _CountingStream:
+    """Records every ``send_columns`` (entity, rows); offers the flush-hook protocol when asked to."""
+
+    def __init__(self, hooks: bool):
+        self.sent: list[tuple[str, int]] = []
+        if hooks:
+            self._hooks = []
+            self.add_flush_hook = self._hooks.append
+
+    def log(self, *a, **k):
+        pass
+
+    def send_columns(self, path, indexes, columns, strict=None):
+        self.sent.append((path, len(indexes[0].as_arrow_array())))
+
+    def flush(self):
+        for h in getattr(self, "_hooks", []):
+            h()
+
+
+def _slices(lg, R, P, width):
+    """Feed a logger the way the engine does: consecutive slices of ``width`` seconds."""
+    t, p = R.truth.t, R.truth.p_n + [0.3, -0.4, 0.0]
+    edges = np.arange(R.t_start, R.t_end + width, width)
+    errs = []
+    for a, b in zip(edges[:-1], edges[1:], strict=True):
+        lg.log_recording(min(b, R.t_end))
+        m = (t > a) & (t <= b) if a > R.t_start else (t >= a) & (t <= b)
+        if m.any():
+            errs.append(lg.log_run("ekf", t[m], p[m], P[m]))
+            tu = t[m][::10]
+            lg.log_updates("ekf", tu, np.array(["gnss"] * tu.size), np.ones(tu.size), np.full(tu.size, 2))
+    return np.concatenate(errs)
+
+
+def test_deferring_stream_holds_rows_until_flush_or_batch():
+    R = tiny_recording(duration=12.0)
+    P = np.tile(np.diag([1.0, 0.25, 1.0]), (R.truth.t.size, 1, 1))
+    live, deferred = _CountingStream(hooks=False), _CountingStream(hooks=True)
+    lg_live = L.RerunLogger(live, R, ("ekf",))
+    lg_def = L.RerunLogger(deferred, R, ("ekf",), L.LayoutConfig(defer_batch_s=5.0))
+    assert not lg_live.deferred and lg_def.deferred
+    err_live = _slices(lg_live, R, P, 0.5)
+    err_def = _slices(lg_def, R, P, 0.5)
+    # the error series is returned at once either way (the engine keeps it), and is the same
+    assert np.array_equal(err_live, err_def) and np.allclose(err_def, 0.5, atol=1e-9)
+    n_before = len(deferred.sent)
+    deferred.flush()
+    assert len(deferred.sent) > n_before  # the tail after the last full batch was held back
+    deferred.flush()
+    n_after = len(deferred.sent)
+    deferred.flush()
+    assert len(deferred.sent) == n_after  # nothing is sent twice
+
+    def per_entity(sent):
+        out: dict[str, list[int]] = {}
+        for path, n in sent:
+            out.setdefault(path, []).append(n)
+        return out
+
+    a, b = per_entity(live.sent), per_entity(deferred.sent)
+    assert set(a) == set(b)
+    for path in a:
+        if path.endswith("/track") or path in ("world/gt", "map/gt", "map/runs/ekf"):
+            continue  # pieces are also cut at send boundaries: fewer pieces when deferring
+        assert sum(a[path]) == sum(b[path]), path  # same rows ...
+    # ... in 24 half-second calls live, in 12 s / 5 s -> 3 batches deferred
+    assert len(a["imu/RL/acc"]) == 24 and len(b["imu/RL/acc"]) == 3
+    assert len(b["errors/ekf"]) == 3 and len(b["nis/ekf/gnss"]) == 3
+
+
+def test_deferred_file_equals_immediate_file(tmp_path):
+    """write_rrd's deferring stream and a plain stream give the same rows; tracks join to the same line."""
+    R = tiny_recording(duration=12.0)
+    P = np.tile(np.array([[1.0, 0.3, 0.0], [0.3, 0.25, 0.0], [0.0, 0.0, 1.0]]), (R.truth.t.size, 1, 1))
+
+    def fill(rec):
+        lg = L.RerunLogger(rec, R, ("ekf",))
+        lg.log_static()
+        _slices(lg, R, P, 0.7)
+        lg.log_recording(R.t_end)
+
+    s_def = write_rrd(tmp_path / "d.rrd", fill)
+    s_imm = write_rrd(tmp_path / "i.rrd", fill, deferred=False)
+    assert s_def.entities == s_imm.entities
+    tracks = ("/world/gt", "/map/gt", "/world/runs/ekf/track", "/map/runs/ekf")
+    for ent in s_imm.entities:
+        if ent in tracks:
+            assert s_def.rows[ent] == 12 < s_imm.rows[ent]  # one piece per second vs cut every 0.7 s
+            continue
+        assert s_def.rows[ent] == s_imm.rows[ent], ent
+    for ent, comp in (("/errors/ekf", "scalars"), ("/world/runs/ekf/cov", "strips"),
+                      ("/imu/RR/gyro", "scalars"), ("/world/runs/ekf/position", "positions"),
+                      ("/nis/ekf/gnss_bound95", "scalars")):
+        td, vd = _read(s_def.path, ent, comp)
+        ti, vi = _read(s_imm.path, ent, comp)
+        assert np.array_equal(td, ti) and vd == vi, ent
+    bound = np.concatenate(_read(s_def.path, "/nis/ekf/gnss_bound95", "scalars")[1])
+    assert np.allclose(bound, 5.991, atol=1e-3)
+    for ent, comp in (("/world/runs/ekf/track", "strips"), ("/map/gt", "line_strings")):
+        joined = []
+        for path in (s_def.path, s_imm.path):
+            pieces = [np.asarray(st[0]) for st in _read(path, ent, comp)[1]]
+            joined.append(np.concatenate([pieces[0]] + [q[1:] for q in pieces[1:]]))
+        a, b = joined
+        keep = np.concatenate([[True], np.any(np.diff(b, axis=0) != 0, axis=1)])  # drop extra joints
+        assert np.array_equal(a, b[keep]), ent
