@@ -98,6 +98,8 @@ class DeferringStream:
         self.stream.flush(*args, **kwargs)
 
     def __getattr__(self, name: str) -> Any:
+        if name in ("stream", "_hooks"):  # not yet set (copy / unpickle): no endless recursion
+            raise AttributeError(name)
         return getattr(self.stream, name)
 
 

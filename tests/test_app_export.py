@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 import rerun as rr
@@ -89,6 +91,8 @@ def test_write_rrd_runs_flush_hooks_before_closing(tmp_path):
 
         rec.add_flush_hook(hook)
         rec.log("early", rr.Scalars([1.0]))
+        # a copy (as pickling / copy.copy build it, without __init__) must not recurse in __getattr__
+        assert copy.copy(rec).stream is rec.stream
 
     s = write_rrd(tmp_path / "h.rrd", fill, recording_id="hooked")
     assert calls == ["hook"]
