@@ -20,9 +20,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
-from scipy.linalg.lapack import dpotrf as _dpotrf
 from scipy.stats import chi2
 
+from filters.kernels import attitude_reset, healthy, increment_block
 from filters.mechanization import (
     BlockResult,
     Discretization,
@@ -34,7 +34,7 @@ from filters.mechanization import (
     mechanize_block,
     noise_covariance_rate,
 )
-from filters.small import inv_small, normalize_quat1, quat_mul1, rotvec_to_quat1
+from filters.small import dcm1, dcm_to_quat1, inv_small, normalize_quat1, quat_mul1, rotvec_to_quat1
 from filters.state import BLOCKS, N_ERR, PHI, ImuNoise, NominalState, inject
 
 log = logging.getLogger(__name__)
@@ -64,6 +64,37 @@ class UpdateRecord:
     dof: int
     gate: float | None
     reason: str = ""  # why it was refused without gating ("non-finite measurement"), else empty
+
+
+def pack_updates(updates: list[UpdateRecord]) -> dict[str, object]:
+    """Update records as a few flat arrays (pickling thousands of small arrays is ~40 us each)."""
+    m = np.array([u.z.size for u in updates], dtype=np.int64)
+    cat = (lambda xs: np.concatenate(xs) if xs else np.zeros(0))  # noqa: E731
+    return {
+        "t": np.array([u.t for u in updates], dtype=float), "kind": [u.kind for u in updates], "m": m,
+        "z": cat([u.z for u in updates]), "innovation": cat([u.innovation.reshape(-1) for u in updates]),
+        "S": cat([u.S.reshape(-1) for u in updates]), "nis": np.array([u.nis for u in updates], dtype=float),
+        "accepted": np.array([u.accepted for u in updates], dtype=bool),
+        "dof": np.array([u.dof for u in updates], dtype=np.int64),
+        "gate": [u.gate for u in updates], "reason": [u.reason for u in updates],
+    }
+
+
+def unpack_updates(d: dict[str, object]) -> list[UpdateRecord]:
+    """Inverse of :func:`pack_updates`."""
+    m = np.asarray(d["m"])
+    oz = np.concatenate([[0], np.cumsum(m)])
+    oS = np.concatenate([[0], np.cumsum(m * m)])
+    z, y, S = d["z"], d["innovation"], d["S"]
+    out = []
+    for i, (t, kind, nis, acc, dof, gate, reason) in enumerate(zip(
+            np.asarray(d["t"]).tolist(), d["kind"], np.asarray(d["nis"]).tolist(),
+            np.asarray(d["accepted"]).tolist(), np.asarray(d["dof"]).tolist(), d["gate"], d["reason"],
+            strict=True)):
+        k = int(m[i])
+        out.append(UpdateRecord(t, kind, z[oz[i]:oz[i + 1]].copy(), y[oz[i]:oz[i + 1]].copy(),
+                                S[oS[i]:oS[i + 1]].reshape(k, k).copy(), nis, acc, dof, gate, reason))
+    return out
 
 
 def as_column(z: np.ndarray, m: int) -> np.ndarray:
@@ -195,8 +226,13 @@ class ESEKF:
         self.qc = noise.spectral_density()
         iso = all(np.ptp(self.qc[i : i + 3]) == 0.0 for i in (0, 3))
         self._GQG_const = np.diag(np.concatenate([np.zeros(3), self.qc])) if iso else None
+        self._q_diag = np.concatenate([np.zeros(3), self.qc])
         self.settings = settings
         self.discretization: Discretization = discretization
+        # the compiled kernel covers the default configuration (filters.kernels): increment samples,
+        # first order, isotropic white noise, no Earth rate / gravity gradient
+        self.compiled = (settings.samples == "increment" and discretization == "first" and iso
+                         and settings.omega_ie_n is None and not settings.gravity_gradient)
         self.clones: list[Clone] = []
         self.notes: list[tuple[float, str]] = []  # (t, text) of repairs; the owner drains them into its log
         self._kf_cache: dict[int, KalmanFilter] = {}  # see _new_kf
@@ -289,18 +325,37 @@ class ESEKF:
         self.f_prev = f_s[-1].copy()
         self.w_prev = w_s[-1].copy()
 
-    def predict(self, t: np.ndarray, f_s: np.ndarray, w_s: np.ndarray) -> BlockResult | None:
-        """Propagate through a block of IMU samples (times ``t`` (n,) after ``self.t``), one P predict."""
+    def predict(self, t: np.ndarray, f_s: np.ndarray, w_s: np.ndarray) -> None:
+        """Propagate through a block of IMU samples (times ``t`` (n,) after ``self.t``), one P predict.
+
+        The default configuration (see :attr:`compiled`) runs the compiled kernel
+        (:func:`filters.kernels.increment_block`); every other one the vectorized numpy path. Both give
+        the block's composed ``(Phi, Q)`` to filterpy's ``predict``.
+        """
         t = np.asarray(t, dtype=float)
         if t.size == 0:
-            return None
-        res, Phi, Qd, _ = self._block_matrices(t, f_s, w_s)
-        Phi_b, Q_b = compose(Phi, Qd)
+            return
+        if self.compiled:
+            dt = np.empty(t.size)
+            dt[0] = t[0] - self.t
+            np.subtract(t[1:], t[:-1], out=dt[1:])
+            if dt.min() <= 0.0:
+                raise ValueError(f"IMU times must increase past the filter time {self.t:.6f} s")
+            x = self.x
+            p, v, C, Phi_b, Q_b = increment_block(
+                x.p_n, x.v_n, dcm1(x.q_nb), x.b_a, x.b_g, f_s, w_s, dt, self.w_prev,
+                self.settings.gravity, self._q_diag, self.noise.gyro_scale_sigma**2)
+            self.x = NominalState(p, v, dcm_to_quat1(C), x.b_a, x.b_g)
+            self.t = float(t[-1])
+            self.f_prev = f_s[-1].copy()
+            self.w_prev = w_s[-1].copy()
+        else:
+            res, Phi, Qd, _ = self._block_matrices(t, f_s, w_s)
+            Phi_b, Q_b = compose(Phi, Qd)
+            self._advance_nominal(res, t, f_s, w_s)
         Phi_b, Q_b = self._augment(Phi_b, Q_b)
         self.kf.predict(F=Phi_b, Q=Q_b)
-        self._advance_nominal(res, t, f_s, w_s)
         self.check(where="predict")
-        return res
 
     def predict_per_sample(self, t: np.ndarray, f_s: np.ndarray, w_s: np.ndarray) -> None:
         """The naive reference: mechanize and call filterpy's predict once per sample (slow)."""
@@ -372,11 +427,7 @@ class ESEKF:
         # G P G^T with G = reset_jacobian(dx[PHI], dim): G is the identity but its 3 x 3 attitude block A,
         # so only the attitude rows and columns change (same numbers as the full product, ~5x fewer flops)
         a0, a1, a2 = (0.5 * dx[PHI]).tolist()
-        A = np.array([[1.0, a2, -a1], [-a2, 1.0, a0], [a1, -a0, 1.0]])  # reset_jacobian's attitude block
-        P = self.kf.P.copy()
-        P[PHI, :] = A @ P[PHI, :]
-        P[:, PHI] = P[:, PHI] @ A.T
-        self.kf.P = 0.5 * (P + P.T)
+        self.kf.P = attitude_reset(self.kf.P, a0, a1, a2)
 
     # --- stochastic cloning -------------------------------------------------------------------
     def add_clone(self, key: str, value: np.ndarray, J: np.ndarray, data: dict | None = None) -> None:
@@ -424,10 +475,10 @@ class ESEKF:
         """
         P = self.kf.P
         x = self.x
-        total = float(P.sum()) + float(x.p_n.sum() + x.v_n.sum() + x.q_nb.sum() + x.b_a.sum() + x.b_g.sum())
-        if math.isfinite(total):
-            if _dpotrf(P, lower=1, clean=0)[1] == 0:  # LAPACK Cholesky: same test as np.linalg.cholesky
-                return
+        state = healthy(P, x.p_n, x.v_n, x.q_nb, x.b_a, x.b_g)  # compiled: finiteness + Cholesky
+        if state == 0:
+            return
+        if state == 1:
             try:
                 # positive semi-definite is legal right after cloning (a clone duplicates a state):
                 # accept it with a relative jitter of 1e-9 on the diagonal

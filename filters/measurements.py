@@ -25,6 +25,7 @@ from typing import Literal
 
 import numpy as np
 
+from filters.kernels import d_vehicle_times_wheel, point_position_wheel, vehicle_dcm_wheel
 from filters.small import cross1, dcm1, skew1
 from filters.state import BG, N_ERR, PHI, NominalState, P, V
 from recordings.model import Platform
@@ -87,11 +88,7 @@ def vehicle_dcm(C_nb: np.ndarray, geom: ImuGeometry) -> np.ndarray:
     """``C_nv`` (3, 3) implied by the IMU attitude (see the module docstring)."""
     if geom.role == "chassis":
         return C_nb @ geom.C_bv
-    ax, ay, az = (C_nb @ geom.axle_b).tolist()
-    nu = math.hypot(ay, ax)  # u = a x e_z = (ay, -ax, 0)
-    x0, x1 = ay / nu, -ax / nu
-    # columns x, a, z = x cross a (x has no vertical component)
-    return np.array([[x0, ax, x1 * az], [x1, ay, -x0 * az], [0.0, az, x0 * ay - x1 * ax]])
+    return vehicle_dcm_wheel(C_nb, geom.axle_b)
 
 
 def _axle_derivs(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -109,24 +106,7 @@ def d_vehicle_times(C_nb: np.ndarray, geom: ImuGeometry, L_v: np.ndarray) -> np.
     """Jacobian (3, 3) of ``C_nv L_v`` with respect to the attitude error psi."""
     if geom.role == "chassis":
         return skew1(C_nb @ geom.C_bv @ L_v)
-    # the wheel case in plain float arithmetic (the matrix form of _axle_derivs written out: x = (x0, x1, 0),
-    # dx has zero third row and column; ~5x fewer numpy calls, same numbers to round-off)
-    ax, ay, az = (C_nb @ geom.axle_b).tolist()
-    inv = 1.0 / math.hypot(ay, ax)
-    x0, x1 = ay * inv, -ax * inv
-    # dx = (I - x x^T) @ ([e_z x] * (-1 / nu))
-    dx00, dx01 = x0 * x1 * inv, (1.0 - x0 * x0) * inv
-    dx10, dx11 = -(1.0 - x1 * x1) * inv, -x1 * x0 * inv
-    # dz = -[a x] dx + [x x]
-    dz00, dz01, dz02 = az * dx10, az * dx11, x1
-    dz10, dz11, dz12 = -az * dx00, -az * dx01, -x0
-    dz20, dz21 = ay * dx00 - ax * dx10 - x1, ay * dx01 - ax * dx11 + x0
-    l0, l1, l2 = L_v.tolist()
-    D = ((l0 * dx00 + l1 + l2 * dz00, l0 * dx01 + l2 * dz01, l2 * dz02),
-         (l0 * dx10 + l2 * dz10, l0 * dx11 + l1 + l2 * dz11, l2 * dz12),
-         (l2 * dz20, l2 * dz21, l1))
-    # D @ [a x]
-    return np.array([[r1 * az - r2 * ay, r2 * ax - r0 * az, r0 * ay - r1 * ax] for r0, r1, r2 in D])
+    return d_vehicle_times_wheel(C_nb, geom.axle_b, np.asarray(L_v, dtype=float))
 
 
 def d_vehicle_transpose_times(C_nb: np.ndarray, geom: ImuGeometry, w_n: np.ndarray) -> np.ndarray:
@@ -164,6 +144,9 @@ def point_position(
     ``x_v`` None: the tracked point itself (wheel centre / vehicle origin); otherwise the point at
     ``x_v`` in the vehicle frame (e.g. the reference point ``0`` or the antenna).
     """
+    if geom.role == "wheel":  # compiled (filters.kernels), the same formulas as below
+        L = np.zeros(3) if x_v is None else np.asarray(x_v, dtype=float) - geom.point_v
+        return point_position_wheel(x.p_n, x.q_nb, geom.lever_b, geom.axle_b, L)[:2]
     C_nb = dcm1(x.q_nb)
     w = C_nb @ geom.lever_b
     p = x.p_n - w

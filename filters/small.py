@@ -7,7 +7,12 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
+
+#: numba options of every compiled helper: cached on disk (the first run compiles, ~1 s per kernel),
+#: GIL released, strict IEEE arithmetic (results equal the numpy formulas to round-off).
+NUMBA_OPTIONS = {"cache": True, "nogil": True, "fastmath": False, "error_model": "numpy"}
 
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -27,14 +32,21 @@ def skew1(v: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
+@numba.njit(**NUMBA_OPTIONS)
 def dcm1(q: np.ndarray) -> np.ndarray:
-    """DCM of one unit quaternion (scalar first)."""
-    w, x, y, z = q.tolist()
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    """DCM of one unit quaternion (scalar first); compiled (called several times per filter epoch)."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    C = np.empty((3, 3))
+    C[0, 0] = 1 - 2 * (y * y + z * z)
+    C[0, 1] = 2 * (x * y - w * z)
+    C[0, 2] = 2 * (x * z + w * y)
+    C[1, 0] = 2 * (x * y + w * z)
+    C[1, 1] = 1 - 2 * (x * x + z * z)
+    C[1, 2] = 2 * (y * z - w * x)
+    C[2, 0] = 2 * (x * z - w * y)
+    C[2, 1] = 2 * (y * z + w * x)
+    C[2, 2] = 1 - 2 * (x * x + y * y)
+    return C
 
 
 def rodrigues(phi: np.ndarray) -> np.ndarray:

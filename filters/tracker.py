@@ -28,7 +28,8 @@ from typing import Any, Literal
 
 import numpy as np
 
-from filters.esekf import ESEKF, EsekfSnapshot, UpdateRecord
+from filters.esekf import ESEKF, EsekfSnapshot, UpdateRecord, pack_updates, unpack_updates
+from filters.kernels import point_position_wheel
 from filters.measurements import (
     ImuGeometry,
     Measurement,
@@ -200,7 +201,7 @@ _K_GNSS, _K_WM_END, _K_WHEEL, _K_WM_START, _K_TICK = 0, 1, 2, 3, 4
 
 @dataclass
 class History:
-    """Per-epoch arrays (built from the growing lists on access)."""
+    """Per-epoch arrays (copies of the :class:`HistoryBuffer`)."""
 
     t: np.ndarray
     p_n: np.ndarray  # (N, 3) reference point (vehicle-frame origin) [m]
@@ -217,6 +218,57 @@ class History:
 _HIST_FIELDS = ("t", "p_n", "P_pp", "v_n", "yaw", "q_nb", "b_a", "b_g", "P_diag", "p_imu")
 _HIST_SHAPES = {"t": (), "p_n": (3,), "P_pp": (3, 3), "v_n": (3,), "yaw": (), "q_nb": (4,), "b_a": (3,),
                 "b_g": (3,), "P_diag": (15,), "p_imu": (3,)}
+
+
+class HistoryBuffer:
+    """The per-epoch history as preallocated arrays that grow by doubling (TLIO's buffer).
+
+    Appending writes one row per field (no per-epoch array objects); slices, truncation (restore) and
+    pickling (parallel replay) are array operations.
+    """
+
+    def __init__(self, capacity: int = 1024) -> None:
+        self.n = 0
+        self._a = {k: np.empty((capacity,) + _HIST_SHAPES[k]) for k in _HIST_FIELDS}
+
+    def __len__(self) -> int:
+        return self.n
+
+    @property
+    def last_t(self) -> float | None:
+        """Time of the newest epoch (None when empty)."""
+        return float(self._a["t"][self.n - 1]) if self.n else None
+
+    def append(self) -> tuple[int, dict[str, np.ndarray]]:
+        """Make room for one more epoch; returns its row index and the field arrays to write it into."""
+        if self.n == self._a["t"].shape[0]:
+            for k, a in self._a.items():
+                b = np.empty((2 * self.n,) + a.shape[1:])
+                b[: self.n] = a[: self.n]
+                self._a[k] = b
+        self.n += 1
+        return self.n - 1, self._a
+
+    def truncate(self, n: int) -> None:
+        self.n = max(0, min(self.n, n))
+
+    def slice(self, a: int, b: int, fields: tuple[str, ...] = _HIST_FIELDS) -> dict[str, np.ndarray]:
+        """Copies of epochs ``a:b`` (clamped to what exists) of the named fields."""
+        b = min(b, self.n)
+        a = min(max(0, a), b)
+        return {k: self._a[k][a:b].copy() for k in fields}
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {"n": self.n, "a": {k: v[: self.n] for k, v in self._a.items()}}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.n = int(state["n"])
+        cap = max(1024, self.n)
+        self._a = {}
+        for k in _HIST_FIELDS:
+            a = np.empty((cap,) + _HIST_SHAPES[k])
+            a[: self.n] = state["a"][k]
+            self._a[k] = a
 
 
 @dataclass
@@ -278,8 +330,9 @@ class Tracker:
         self.ekf: ESEKF | None = None
         self._i_imu = 0
         self._i_evt = 0
-        self._hist: dict[str, list[Any]] = {k: [] for k in _HIST_FIELDS}
+        self._hist = HistoryBuffer()
         self._hist_cache: History | None = None
+        self._gnss_std_tab: np.ndarray | None = None  # see _gnss_std
         self.updates: list[UpdateRecord] = []
         self.events: list[Event] = []
         self._marks: dict[int, tuple[np.ndarray, float]] = {}
@@ -297,8 +350,28 @@ class Tracker:
         self._t_start = self._start_time()
         self.t = float(self._t_imu[0])
 
+    # --- pickling (parallel replay) ---------------------------------------------------------------
+    def __getstate__(self) -> dict[str, Any]:
+        """Everything but the recording and the IMU arrays taken from it (see :meth:`reattach`)."""
+        state = self.__dict__.copy()
+        for k in ("rec", "_t_imu", "_f", "_w"):
+            state[k] = None
+        state["updates"] = pack_updates(self.updates)
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self.updates = unpack_updates(state["updates"])
+
+    def reattach(self, recording: Recording) -> None:
+        """Give an unpickled Tracker its recording back (the one it was built on) before using it."""
+        self.rec = recording
+        imu = recording.imus[self.cfg.imu_id]
+        self._scan_imu(np.asarray(imu.t, dtype=float), np.asarray(imu.f_s, dtype=float),
+                       np.asarray(imu.w_s, dtype=float), log_drops=False)
+
     # --- IMU stream faults ------------------------------------------------------------------------
-    def _scan_imu(self, t: np.ndarray, f: np.ndarray, w: np.ndarray) -> None:
+    def _scan_imu(self, t: np.ndarray, f: np.ndarray, w: np.ndarray, log_drops: bool = True) -> None:
         """Drop non-finite IMU samples (bridged: the neighbours are integrated across them) and find
         gaps (interval > ``imu_gap_factor`` x the median period: not integrated, see :meth:`_bridge_gap`).
 
@@ -320,7 +393,8 @@ class Tracker:
             t_bad = t[bad[first]]
             t_next = self._t_imu[np.minimum(self._skip_idx, len(self._t_imu) - 1)]
             self._skip_t = np.where(np.isfinite(t_bad), t_bad, t_next)
-            log.warning("IMU %s: %d non-finite samples dropped", self.cfg.imu_id, bad.size)
+            if log_drops:
+                log.warning("IMU %s: %d non-finite samples dropped", self.cfg.imu_id, bad.size)
         if len(self._t_imu) < 2:
             raise ValueError(f"IMU stream {self.cfg.imu_id!r} has fewer than 2 usable samples")
         dt = np.diff(self._t_imu)
@@ -520,14 +594,14 @@ class Tracker:
     def _idle_epoch(self, te: float, j: int, k: int) -> bool:
         """True when events j:k at te would change nothing: wheel ticks with wheel aiding off, history
         ticks within one history period of the last recorded epoch."""
-        hist_t = self._hist["t"]
+        last_t = self._hist.last_t
         for e in range(j, k):
             kind = int(self._ev_k[e])
             if kind == _K_WHEEL:
                 if self._aligning or self.switches["wheel_speed"] or self.switches["nhc"]:
                     return False
             elif kind == _K_TICK:
-                if self._aligning or not hist_t or te - hist_t[-1] >= 1.0 / self.cfg.history_rate_hz - 1e-9:
+                if self._aligning or last_t is None or te - last_t >= 1.0 / self.cfg.history_rate_hz - 1e-9:
                     return False
             else:
                 return False
@@ -541,7 +615,7 @@ class Tracker:
     def snapshot(self) -> TrackerSnapshot:
         return TrackerSnapshot(
             None if self.ekf is None else self.ekf.snapshot(), self._i_imu, self._i_evt, dict(self.switches),
-            len(self._hist["t"]), len(self.updates), len(self.events),
+            len(self._hist), len(self.updates), len(self.events),
             {k: (v[0].copy(), v[1]) for k, v in self._marks.items()}, self.ekf is not None, self._in_outage,
             dict(self._rejects), self.t, self._aligning, list(self._align_pairs), self._t_aligned,
             self._t_align_begin, list(self._gnss_rejected),
@@ -557,8 +631,7 @@ class Tracker:
             self.ekf.restore(s.ekf)
         self._i_imu, self._i_evt = s.i_imu, s.i_evt
         self.switches = dict(s.switches)
-        for k in _HIST_FIELDS:
-            del self._hist[k][s.n_hist:]
+        self._hist.truncate(s.n_hist)
         self._hist_cache = None
         del self.updates[s.n_upd:]
         del self.events[s.n_evt:]
@@ -574,17 +647,24 @@ class Tracker:
 
     @property
     def history(self) -> History:
-        """Per-epoch arrays; only epochs added since the last access are converted (cheap to poll)."""
-        n = len(self._hist["t"])
+        """Per-epoch arrays (copies); rebuilt only when epochs were added or dropped since the last access."""
         c = self._hist_cache
-        m = 0 if c is None or len(c.t) > n else len(c.t)
-        if c is None or m != n:
-            arrs = {}
-            for k in _HIST_FIELDS:
-                new = np.array(self._hist[k][m:], dtype=float).reshape((n - m,) + _HIST_SHAPES[k])
-                arrs[k] = new if m == 0 else np.concatenate([getattr(c, k), new], axis=0)
-            self._hist_cache = History(**arrs)
+        if c is None or len(c.t) != len(self._hist):
+            self._hist_cache = History(**self._hist.slice(0, len(self._hist)))
         return self._hist_cache
+
+    @property
+    def n_epochs(self) -> int:
+        """Number of history epochs recorded so far (grows as the tracker advances)."""
+        return len(self._hist)
+
+    def history_slice(self, a: int, b: int, fields: tuple[str, ...] = _HIST_FIELDS) -> dict[str, np.ndarray]:
+        """Epochs ``a:b`` of the history as arrays, converting only that slice (cheap to poll
+        incrementally, unlike :attr:`history`, which materializes everything)."""
+        unknown = set(fields) - set(_HIST_FIELDS)
+        if unknown:
+            raise KeyError(f"unknown history fields {sorted(unknown)}; known: {_HIST_FIELDS}")
+        return self._hist.slice(a, b, fields)
 
     def counts(self) -> dict[str, dict[str, int]]:
         """Accepted and rejected update counts per kind."""
@@ -718,15 +798,23 @@ class Tracker:
             self.ekf.notes.clear()
 
     def _gnss_std(self, i: int) -> np.ndarray:
-        g = self.rec.gnss
-        assert g is not None
-        if self.cfg.gnss_std is not None:
-            std = np.asarray(self.cfg.gnss_std, dtype=float)
-        elif g.std_n is not None and np.all(np.isfinite(g.std_n[i])) and np.all(g.std_n[i] > 0):
-            std = np.asarray(g.std_n[i], dtype=float)
-        else:
-            std = np.asarray(self.cfg.gnss_default_std, dtype=float)
-        return std * math.sqrt(self.switches["gnss_r_scale"])
+        """1-sigma E, N, U of fix i [m]: the config's, else the fix's own when valid, else the default;
+        times sqrt of the current R inflation. The per-fix choice is made once for all fixes."""
+        tab = self._gnss_std_tab
+        if tab is None:
+            g = self.rec.gnss
+            assert g is not None
+            n = len(g)
+            if self.cfg.gnss_std is not None:
+                tab = np.broadcast_to(np.asarray(self.cfg.gnss_std, dtype=float), (n, 3)).copy()
+            else:
+                tab = np.broadcast_to(np.asarray(self.cfg.gnss_default_std, dtype=float), (n, 3)).copy()
+                if g.std_n is not None:
+                    own = np.asarray(g.std_n, dtype=float)
+                    ok = np.all(np.isfinite(own) & (own > 0), axis=1)
+                    tab[ok] = own[ok]
+            self._gnss_std_tab = tab
+        return tab[i] * math.sqrt(self.switches["gnss_r_scale"])
 
     def _gnss_measurement(self, t: float, i: int) -> Measurement:
         g = self.rec.gnss
@@ -811,26 +899,29 @@ class Tracker:
 
     def _record(self, t: float) -> None:
         assert self.ekf is not None
-        if self._aligning:
+        h = self._hist
+        if self._aligning or (h.n and h.last_t >= t):
             return
         x = self.ekf.x
-        p_ref, H = point_position(x, self.geom, np.zeros(3))
+        geom = self.geom
+        if geom.role == "wheel":  # the reference point, its Jacobian and C_nv in one compiled call
+            p_ref, H, C_nv = point_position_wheel(x.p_n, x.q_nb, geom.lever_b, geom.axle_b, -geom.point_v)
+        else:
+            p_ref, H = point_position(x, geom, np.zeros(3))
+            C_nv = vehicle_dcm(dcm1(x.q_nb), geom)
         dt = t - self.ekf.t
         P = self.ekf.P
-        h = self._hist
-        if h["t"] and h["t"][-1] >= t:
-            return
-        h["t"].append(t)
-        h["p_n"].append(p_ref + x.v_n * dt)
-        h["P_pp"].append(H @ P @ H.T)
-        h["v_n"].append(x.v_n.copy())
-        C_nv = vehicle_dcm(dcm1(x.q_nb), self.geom)
-        h["yaw"].append(math.atan2(C_nv[1, 0], C_nv[0, 0]))
-        h["q_nb"].append(x.q_nb.copy())
-        h["b_a"].append(x.b_a.copy())
-        h["b_g"].append(x.b_g.copy())
-        h["P_diag"].append(np.diag(P).copy())
-        h["p_imu"].append(x.p_n.copy())
+        k, a = h.append()
+        a["t"][k] = t
+        a["p_n"][k] = p_ref + x.v_n * dt
+        a["P_pp"][k] = H @ P @ H.T
+        a["v_n"][k] = x.v_n
+        a["yaw"][k] = math.atan2(C_nv[1, 0], C_nv[0, 0])
+        a["q_nb"][k] = x.q_nb
+        a["b_a"][k] = x.b_a
+        a["b_g"][k] = x.b_g
+        a["P_diag"][k] = P.diagonal()
+        a["p_imu"][k] = x.p_n
 
     # --- initialization ---------------------------------------------------------------------------
     def _truth_yaw(self, t: float) -> float:

@@ -51,3 +51,69 @@ def test_vehicle_jacobians_match_matrix_form() -> None:
         np.testing.assert_allclose(d_vehicle_times(C, geom, v), ref, atol=1e-12)
         ref_t = np.vstack([v @ dx, v, v @ dz]) @ skew1(a)
         np.testing.assert_allclose(d_vehicle_transpose_times(C, geom, v), ref_t, atol=1e-12)
+
+
+# --- compiled kernels (filters.kernels) against the numpy forms they replace ---------------------------
+def test_increment_block_kernel_equals_numpy_block_and_compose() -> None:
+    from filters.kernels import increment_block
+    from filters.mechanization import MechanizationSettings, compose, first_order_block, mechanize_block
+    from filters.small import dcm1
+    from filters.state import NominalState
+
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 24, 121):
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        x = NominalState(rng.normal(size=3), rng.normal(size=3), q, 0.01 * rng.normal(size=3),
+                         0.01 * rng.normal(size=3))
+        f = rng.normal(size=(n, 3)) * 5 + [0.0, 0.0, 9.8]
+        w = rng.normal(size=(n, 3)) * 30  # a spinning wheel: ~0.25 rad per sample
+        dt = (1 + 0.05 * rng.random(n)) / 120
+        w_prev = rng.normal(size=3)
+        q_diag = np.concatenate([np.zeros(3), rng.random(12) * 1e-3])
+        s2 = 1e-4
+        res = mechanize_block(x, np.zeros(3), w_prev, f, w, dt, MechanizationSettings(9.81))
+        Phi, Qd = first_order_block(res.C_mid, res.f_n_mid, dt, np.diag(q_diag))
+        dw = np.diff(np.vstack([w_prev, w]), axis=0)
+        for i in (12, 13, 14):
+            Qd[:, i, i] += s2 * np.sum(dw * dw, axis=1)
+        Phi_ref, Q_ref = compose(Phi, Qd)
+        p, v, C, Phi_k, Q_k = increment_block(x.p_n, x.v_n, dcm1(x.q_nb), x.b_a, x.b_g, f, w, dt, w_prev,
+                                              9.81, q_diag, s2)
+        np.testing.assert_allclose(p, res.p_n[-1], atol=1e-12)
+        np.testing.assert_allclose(v, res.v_n[-1], atol=1e-12)
+        np.testing.assert_allclose(C, res.C[-1], atol=1e-12)
+        assert np.abs(Phi_k - Phi_ref).max() <= 1e-13 * np.abs(Phi_ref).max()
+        assert np.abs(Q_k - Q_ref).max() <= 1e-13 * np.abs(Q_ref).max()
+
+
+def test_health_kernel_matches_cholesky_and_finiteness() -> None:
+    from filters.kernels import healthy
+
+    rng = np.random.default_rng(5)
+    z3, q = np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0])
+    for d in (15, 17):
+        for _ in range(50):
+            A = rng.normal(size=(d, d))
+            P = A @ A.T + 1e-3 * np.eye(d)
+            assert healthy(P, z3, z3, q, z3, z3) == 0
+            w, V = np.linalg.eigh(P)
+            w[rng.integers(d)] = -abs(w[0]) - 1e-3  # one negative eigenvalue
+            assert healthy((V * w) @ V.T, z3, z3, q, z3, z3) == 1
+        P[3, 4] = np.nan
+        assert healthy(P, z3, z3, q, z3, z3) == 2
+        assert healthy(np.eye(d), z3, np.array([0.0, np.inf, 0.0]), q, z3, z3) == 2
+
+
+def test_attitude_reset_kernel_equals_reset_jacobian_product() -> None:
+    from filters.kernels import attitude_reset
+    from filters.state import reset_jacobian
+
+    rng = np.random.default_rng(6)
+    for d in (15, 19):
+        A = rng.normal(size=(d, d))
+        P = A @ A.T
+        psi = rng.normal(size=3) * 0.05
+        G = reset_jacobian(psi, d)
+        ref = G @ P @ G.T
+        np.testing.assert_allclose(attitude_reset(P, *(0.5 * psi)), 0.5 * (ref + ref.T), rtol=0, atol=1e-12)
