@@ -23,9 +23,13 @@ from __future__ import annotations
 
 import logging
 import math
+import multiprocessing as mp
+import os
+import pickle
 import queue
 import threading
 import time
+import traceback
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
@@ -62,12 +66,17 @@ class EngineConfig:
     tick_s: float = 0.04  # live mode: wall-clock seconds between steps
     max_step_wall_s: float = 0.08  # live mode: aim to keep one step's compute under this
     bulk_step_s: float = 30.0  # headless: recording seconds per advance/log slice
+    # headless run_to_end: processes filtering the runs in parallel (0: one per CPU core, at most one per
+    # run; 1: every run in the engine thread). See ReplayEngine.run_to_end.
+    workers: int = 0
     layout: LayoutConfig = field(default_factory=LayoutConfig)
 
     def __post_init__(self) -> None:
         for name in ("snapshot_every_s", "tick_s", "max_step_wall_s", "bulk_step_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"EngineConfig.{name} must be positive")
+        if not (isinstance(self.workers, int) and self.workers >= 0):
+            raise ValueError(f"EngineConfig.workers must be an integer >= 0, got {self.workers!r}")
 
 
 @dataclass
@@ -117,32 +126,11 @@ def _field(obj: Any, name: str, default: Any = None) -> Any:
     return getattr(obj, name, default)
 
 
-def _hist_len(trk: Any) -> int:
-    raw = getattr(trk, "_hist", None)
-    if isinstance(raw, dict) and "t" in raw:
-        return len(raw["t"])
-    t = _field(trk.history, "t")
-    return 0 if t is None else len(t)
-
-
 def _hist_slice(trk: Any, a: int, b: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Epochs ``a:b`` of a Tracker's history: t (N,), p_n (N, 3), P_pp (N, 3, 3).
-
-    ``Tracker.history`` rebuilds every array from the growing lists on each access (O(N) per call,
-    ~15 ms per 1000 epochs), which a live engine polling every tick cannot afford; when the Tracker's
-    lists are available only the new slice is converted.
-    """
-    raw = getattr(trk, "_hist", None)
-    if isinstance(raw, dict) and all(k in raw for k in ("t", "p_n", "P_pp")):
-        src: Any = {k: raw[k][a:b] for k in ("t", "p_n", "P_pp")}
-        a, b = 0, b - a
-    else:
-        src = trk.history
-    t = np.asarray(_field(src, "t")[a:b], dtype=float)
-    p = np.asarray(_field(src, "p_n")[a:b], dtype=float).reshape(-1, 3)
-    P = np.asarray(_field(src, "P_pp")[a:b], dtype=float)
-    P = P.reshape(len(t), *P.shape[-2:]) if len(t) else np.zeros((0, 3, 3))
-    return t, p, P
+    """Epochs ``a:b`` of a Tracker's history: t (N,), p_n (N, 3), P_pp (N, 3, 3) (only that slice is
+    converted: a live engine polls every tick)."""
+    h = trk.history_slice(a, b, ("t", "p_n", "P_pp"))
+    return h["t"], h["p_n"], h["P_pp"]
 
 
 @dataclass
@@ -178,6 +166,18 @@ def _event_row(e: Any) -> tuple[float, str, str]:
         t, text = _field(e, "t"), _field(e, "text", None) or _field(e, "message", str(e))
         level = _field(e, "level", "INFO") or "INFO"
     return float(t), str(text), str(level).upper()
+
+
+def _filter_worker(conn: Any, tracker: Any, steps: list[float]) -> None:
+    """Body of a forked filter worker (see :meth:`ReplayEngine._prefilter`): advance, send back."""
+    try:
+        for t in steps:
+            tracker.advance_to(t)
+        conn.send_bytes(pickle.dumps(("ok", tracker), protocol=pickle.HIGHEST_PROTOCOL))
+    except BaseException:  # noqa: BLE001 - reported to the parent, which raises
+        conn.send_bytes(pickle.dumps(("error", traceback.format_exc())))
+    finally:
+        conn.close()
 
 
 # --- per-run bookkeeping ---------------------------------------------------------------------------
@@ -282,6 +282,7 @@ class ReplayEngine:
             if self._outage:
                 self._apply_switch(run, "gnss_outage", True)
         self.t = self.t_start
+        self._prefiltered = False  # trackers already at the end (parallel run_to_end): no snapshots
         self._snapshots: list[_Snapshot] = []
         self._new_generation()
         self._take_snapshot()
@@ -301,18 +302,28 @@ class ReplayEngine:
             self.logger.log_static()
 
     # -- stepping (engine thread only)
-    def _advance(self, t_target: float) -> None:
-        """Advance every run to ``t_target`` (clamped to the recording), taking snapshots on the way."""
-        t_target = min(t_target, self.t_end)
-        while self.t < t_target:
-            next_snap = (math.floor((self.t - self.t_start) / self.config.snapshot_every_s) + 1) \
+    def _steps(self, t_from: float, t_target: float) -> list[tuple[float, bool]]:
+        """The times one advance from ``t_from`` to ``t_target`` stops at, and whether each is a
+        snapshot time (every ``snapshot_every_s`` of recording time)."""
+        out = []
+        t = t_from
+        while t < t_target:
+            next_snap = (math.floor((t - self.t_start) / self.config.snapshot_every_s) + 1) \
                 * self.config.snapshot_every_s + self.t_start
-            t1 = min(t_target, next_snap)
+            t = min(t_target, next_snap)
+            out.append((t, t >= next_snap - 1e-12))
+        return out
+
+    def _advance(self, t_target: float) -> None:
+        """Advance every run to ``t_target`` (clamped to the recording), taking snapshots on the way
+        (not for runs that a parallel :meth:`run_to_end` has already filtered to the end)."""
+        t_target = min(t_target, self.t_end)
+        for t1, snap in self._steps(self.t, t_target):
             for run in self._runs.values():
                 run.tracker.advance_to(t1)
             self.t = t1
             self._collect_and_log()
-            if self.t >= next_snap - 1e-12:
+            if snap and not self._prefiltered:
                 self._take_snapshot()
 
     def _collect_and_log(self) -> None:
@@ -324,7 +335,7 @@ class ReplayEngine:
         ev_lv: list[str] = []
         for name, run in self._runs.items():
             trk = run.tracker
-            n = _hist_len(trk)
+            n = trk.n_epochs
             t, p, P = _hist_slice(trk, run.n_hist, n)
             run.n_hist = n
             ups = trk.updates
@@ -406,9 +417,10 @@ class ReplayEngine:
         snaps = [s for s in self._snapshots if s.t <= t_target + 1e-12] or self._snapshots[:1]
         snap = snaps[-1]
         self._snapshots = snaps
+        self._prefiltered = False
         for n, run in self._runs.items():
             run.tracker.restore(snap.states[n])
-            run.n_hist = min(_hist_len(run.tracker), snap.cursors[n][0])
+            run.n_hist = min(run.tracker.n_epochs, snap.cursors[n][0])
             run.n_upd = min(len(run.tracker.updates), snap.cursors[n][1])
             run.n_evt = min(len(run.tracker.events), snap.cursors[n][2])
             run.result.truncate(snap.t)
@@ -505,11 +517,73 @@ class ReplayEngine:
 
     # -- headless
     def run_to_end(self) -> None:
-        """Filter the whole recording as fast as possible, logging in bulk slices."""
+        """Filter the whole recording as fast as possible, logging in bulk slices.
+
+        With several runs and more than one worker (:attr:`EngineConfig.workers`), the runs are first
+        filtered to the end side by side in forked worker processes (:meth:`_prefilter`), stopping at the
+        same times as the serial loop, so the results are identical; then everything is logged here in
+        bulk slices. Snapshots for seeking are then not taken on the way: a later backward seek restores
+        the start and re-filters.
+        """
+        if self.t < self.t_end and self._n_workers() > 1:
+            self._prefilter()
         while self.t < self.t_end:
             self._advance(min(self.t + self.config.bulk_step_s, self.t_end))
         self._collect_and_log()
         self._publish()
+
+    def _n_workers(self) -> int:
+        w = self.config.workers or (os.cpu_count() or 1)
+        can_fork = "fork" in mp.get_all_start_methods()
+        return min(w, len(self._runs)) if can_fork and self._thread is None else 1
+
+    def _prefilter(self) -> None:
+        """Filter every run to the end of the recording in forked worker processes (at most
+        :meth:`_n_workers` at a time), then adopt the finished Trackers.
+
+        A worker inherits the engine by ``fork`` (nothing is pickled on the way in), advances its
+        Tracker through the same stop times as :meth:`_advance` and sends it back pickled, without the
+        recording. A worker that fails raises here with its traceback; one that dies (killed) raises
+        :class:`RuntimeError` naming the run. Workers never log: the parent owns every sink.
+        """
+        ctx = mp.get_context("fork")
+        steps = [t for t, _ in self._steps(self.t, self.t_end)]
+        names = list(self._runs)
+        n_par = self._n_workers()
+        done: dict[str, Any] = {}
+        for i in range(0, len(names), n_par):
+            wave = []
+            try:
+                for name in names[i : i + n_par]:
+                    recv, send = ctx.Pipe(duplex=False)
+                    proc = ctx.Process(target=_filter_worker, args=(send, self._runs[name].tracker, steps),
+                                       name=f"wekf-filter-{name}", daemon=True)
+                    proc.start()
+                    send.close()
+                    wave.append((name, proc, recv))
+                for name, proc, recv in wave:
+                    try:
+                        payload = recv.recv_bytes()
+                    except EOFError:
+                        proc.join()
+                        raise RuntimeError(f"filter worker for run {name!r} died (exit code "
+                                           f"{proc.exitcode})") from None
+                    status, body = pickle.loads(payload)
+                    if status != "ok":
+                        raise RuntimeError(f"filter worker for run {name!r} failed:\n{body}")
+                    done[name] = body
+            finally:
+                for _, proc, recv in wave:
+                    recv.close()
+                    if proc.is_alive():
+                        proc.join(timeout=1.0)
+                    if proc.is_alive():
+                        proc.kill()
+                        proc.join()
+        for name, trk in done.items():
+            trk.reattach(self.recording)  # pickled without it (Tracker.__getstate__)
+            self._runs[name].tracker = trk
+        self._prefiltered = True
 
     # -- live
     def start(self, *, playing: bool = True) -> None:

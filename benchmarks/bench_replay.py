@@ -137,14 +137,15 @@ def bench_naive(rec, ck: Path, heading: str, seconds: float) -> tuple[float, flo
                 stream.log(f"imu/{imu_id}/gyro", rr.Scalars(s.w_s[k]))
             for name, trk in trackers.items():
                 trk.advance_to(tk)
-                h = trk._hist["t"]  # the growing list: no array rebuild per sample
-                for j in range(n_seen[name], len(h)):
-                    p = np.asarray(trk._hist["p_n"][j])
-                    stream.set_time("time", duration=float(h[j]))
+                n_now = trk.n_epochs
+                for j in range(n_seen[name], n_now):
+                    h = trk.history_slice(j, j + 1, ("t", "p_n"))
+                    tj, p = float(h["t"][0]), h["p_n"][0]
+                    stream.set_time("time", duration=tj)
                     stream.log(f"world/runs/{name}/position", rr.Points3D([p]))
-                    e = np.hypot(*(np.array([np.interp(h[j], gt.t, gt.p_n[:, i]) for i in range(2)]) - p[:2]))
+                    e = np.hypot(*(np.array([np.interp(tj, gt.t, gt.p_n[:, i]) for i in range(2)]) - p[:2]))
                     stream.log(f"errors/{name}", rr.Scalars(float(e)))
-                n_seen[name] = len(h)
+                n_seen[name] = n_now
         stream.flush()
         stream.disconnect()
         return time.perf_counter() - t0, time.process_time() - c0

@@ -164,3 +164,52 @@ def test_live_seek_burst_ends_at_the_last_target(session):
         eng.stop()
     a = eng.results()["ekf"].arrays()
     assert a["t"].size and a["t"].max() <= 6.3 + 1e-9
+
+
+def _results(eng) -> dict:
+    return {n: (r.arrays(), [(u.t, u.kind, u.nis, u.accepted) for u in r.updates], r.events)
+            for n, r in eng.results().items()}
+
+
+def test_parallel_headless_run_equals_serial_and_can_seek_back(session):
+    from app.engine import EngineConfig
+
+    serial = session.engine(config=EngineConfig(workers=1))
+    serial.run_to_end()
+    par = session.engine(config=EngineConfig(workers=2))
+    assert par._n_workers() == 2
+    par.run_to_end()
+    assert par._prefiltered
+    a, b = _results(serial), _results(par)
+    for name in a:
+        for k in a[name][0]:
+            assert np.array_equal(a[name][0][k], b[name][0][k]), (name, k)
+        assert a[name][1] == b[name][1] and a[name][2] == b[name][2]
+    assert par.status.runs == serial.status.runs
+    # no snapshots were taken on the way: a backward seek restores the start and re-filters exactly
+    t_mid = session.recording.t_start + 0.5 * session.recording.duration
+    serial.seek_now(t_mid)
+    par.seek_now(t_mid)
+    assert not par._prefiltered
+    for name in a:
+        sa, pa = serial.results()[name].arrays(), par.results()[name].arrays()
+        assert sa["t"].size and np.array_equal(sa["t"], pa["t"]) and np.array_equal(sa["p_n"], pa["p_n"])
+
+
+def test_parallel_worker_failure_and_death_are_reported(session):
+    import os
+
+    from app.engine import EngineConfig
+
+    eng = session.engine(config=EngineConfig(workers=2))
+
+    def boom(t: float) -> None:
+        raise ValueError("boom in the filter")
+
+    eng._runs["wekf"].tracker.advance_to = boom  # the forked worker inherits it
+    with pytest.raises(RuntimeError, match=r"(?s)run 'wekf' failed:.*ValueError: boom in the filter"):
+        eng.run_to_end()
+    eng = session.engine(config=EngineConfig(workers=2))
+    eng._runs["ekf"].tracker.advance_to = lambda t: os._exit(3)
+    with pytest.raises(RuntimeError, match=r"run 'ekf' died \(exit code 3\)"):
+        eng.run_to_end()
