@@ -5,15 +5,22 @@
 - :func:`wminet_fixes` runs the network once on a whole recording (one batched call) and converts.
 - :func:`run_specs` builds the named run presets (``ekf``: GNSS only, the paper's baseline; ``wekf``:
   GNSS + WMINet absolute position updates; ``wekf-rel``: GNSS + WMINet relative displacement updates).
-- :func:`build_session` is the shared setup of ``wekf replay`` and ``wekf serve``.
+- :func:`build_session` is the shared setup of ``wekf replay`` and ``wekf serve``. It cuts the WMINet
+  windows synchronously (data errors surface at once) and runs the network on a background thread
+  (numpy BLAS releases the GIL), so the setup that follows overlaps with it;
+  :attr:`Session.fixes` waits for the result the first time a WMINet run needs it.
+
+Nothing here imports torch: checkpoints are read and run by :mod:`wminet.inference`'s numpy path
+(``import torch`` alone costs ~2 s of CPU, more than a whole 10-minute replay should).
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import threading
 from collections.abc import Callable
-from dataclasses import dataclass
+from concurrent.futures import Future
 from pathlib import Path
 from typing import Any, Literal
 
@@ -100,6 +107,15 @@ def interleave_shift(recording: Recording, imu_ids: tuple[str, ...], window_s: f
     return float((want - end_phase) % stride_s)
 
 
+def load_wminet(model_or_checkpoint: Any) -> Any:
+    """A model object as given, or a checkpoint path read for inference (numpy, without torch)."""
+    if hasattr(model_or_checkpoint, "config"):
+        return model_or_checkpoint
+    from wminet.inference import load_inference_model
+
+    return load_inference_model(model_or_checkpoint)
+
+
 def wminet_fixes(recording: Recording, model_or_checkpoint: Any, imu_id: str,
                  select: FixSelection = "last-sub", between_gnss: bool = True) -> Any:
     """Run WMINet once on the whole recording and convert its output for the filter IMU's wheel.
@@ -107,13 +123,19 @@ def wminet_fixes(recording: Recording, model_or_checkpoint: Any, imu_id: str,
     With ``between_gnss`` the windows are phased (by starting them a fraction of a stride later) so that
     every WMINet fix falls midway between two GNSS fixes: the paper's update timing scheme.
     """
-    from wminet.checkpoint import load_checkpoint
-    from wminet.inference import predict
+    return _wminet_job(recording, load_wminet(model_or_checkpoint), imu_id, select, between_gnss)()
 
-    model = model_or_checkpoint
-    if not hasattr(model, "config"):
-        model, _ = load_checkpoint(model)
+
+def _wminet_job(recording: Recording, model: Any, imu_id: str, select: FixSelection = "last-sub",
+                between_gnss: bool = True) -> Callable[[], Any]:
+    """Cut the windows now (so data errors raise here) and return the rest (the forward pass and the
+    conversion to ``DisplacementFixes``) as a function, to run now or on another thread."""
+    from wminet.inference import predict_from_windows
+    from wminet.windows import make_windows, wheel_centres_v
+
     cfg = model.config
+    if imu_id not in cfg.imu_ids:
+        raise ValueError(f"WMINet predicts the wheels of {tuple(cfg.imu_ids)}, not the filter IMU {imu_id!r}")
     rec = recording
     if between_gnss:
         shift = interleave_shift(recording, tuple(cfg.imu_ids), cfg.window_s, cfg.stride_s)
@@ -122,23 +144,44 @@ def wminet_fixes(recording: Recording, model_or_checkpoint: Any, imu_id: str,
 
             rec = slice_time(recording, recording.t_start + shift, recording.t_end)
             log.info("WMINet windows shifted by %.3f s to fall between GNSS fixes", shift)
-    pred = predict(model, rec)
-    log.info("WMINet: %d windows (%s frame) on %s", len(pred), pred.frame, recording.name)
-    return fixes_from_predictions(pred, imu_id, select)
+    windows = make_windows(rec, cfg, targets=False)
+    centres = wheel_centres_v(rec, cfg)
+
+    def finish() -> Any:
+        pred = predict_from_windows(model, windows, centres)
+        log.info("WMINet: %d windows (%s frame) on %s", len(pred), pred.frame, recording.name)
+        return fixes_from_predictions(pred, imu_id, select)
+
+    return finish
+
+
+def start_in_background(job: Callable[[], Any], name: str = "wekf-wminet") -> Future:
+    """Run ``job`` on a daemon thread; the returned future holds its result or its exception."""
+    fut: Future = Future()
+    fut.set_running_or_notify_cancel()
+
+    def run() -> None:
+        try:
+            fut.set_result(job())
+        except BaseException as exc:  # delivered to whoever waits on the future
+            fut.set_exception(exc)
+
+    threading.Thread(target=run, name=name, daemon=True).start()
+    return fut
 
 
 def default_imu(recording: Recording, wminet_ids: tuple[str, ...] | None = None) -> str:
     """The filter IMU: the first wheel IMU WMINet also predicts for, else the Tracker's default, else
     the first wheel IMU (so ``ekf`` and ``wekf`` always mechanize the same sensor)."""
-    from filters.tracker import TrackerConfig
-
     wheel = [s.id for s in recording.wheel_imus()]
     if not wheel:
         raise ValueError(f"recording {recording.name!r} has no wheel IMU stream")
-    for i in (*(wminet_ids or ()), TrackerConfig().imu_id):
+    for i in wminet_ids or ():
         if i in wheel:
             return i
-    return wheel[0]
+    from filters.tracker import TrackerConfig  # only now: importing filters costs ~1.3 s (scipy.stats)
+
+    return TrackerConfig().imu_id if TrackerConfig().imu_id in wheel else wheel[0]
 
 
 def run_specs(names: list[str], imu_id: str, *, gnss_r_scale: float = 1.0, wminet_r_scale: float = 1.0,
@@ -162,14 +205,32 @@ def run_specs(names: list[str], imu_id: str, *, gnss_r_scale: float = 1.0, wmine
     return tuple(specs)
 
 
-@dataclass
 class Session:
-    """A loaded recording, its run presets, the WMINet source, and how to build an engine."""
+    """A loaded recording, its run presets, the WMINet source, and how to build an engine.
 
-    recording: Recording
-    specs: tuple[RunSpec, ...]
-    fixes: Any | None
-    layout: LayoutConfig
+    ``fixes`` may be given as a :class:`concurrent.futures.Future` (WMINet still running in the
+    background): reading :attr:`fixes` waits for it once and re-raises its error, if any. Runs that do
+    not use WMINet never wait (:meth:`make_tracker`).
+    """
+
+    def __init__(self, recording: Recording, specs: tuple[RunSpec, ...], fixes: Any | None,
+                 layout: LayoutConfig) -> None:
+        self.recording = recording
+        self.specs = specs
+        self.layout = layout
+        self._fixes = fixes
+
+    @property
+    def fixes(self) -> Any | None:
+        """The WMINet ``DisplacementFixes`` (or ``None``), waiting for background inference."""
+        if isinstance(self._fixes, Future):
+            self._fixes = self._fixes.result()
+        return self._fixes
+
+    @property
+    def fixes_ready(self) -> bool:
+        """Whether :attr:`fixes` can be read without waiting."""
+        return not isinstance(self._fixes, Future) or self._fixes.done()
 
     def make_tracker(self, spec: RunSpec) -> Any:
         from filters.tracker import Tracker
@@ -195,8 +256,13 @@ def load_recording(path: str | None) -> Recording:
 
 
 def build_session(args: argparse.Namespace, layout: LayoutConfig | None = None,
-                  recording: Recording | None = None, model: Any | None = None) -> Session:
-    """The shared setup of ``replay`` / ``serve`` from their parsed arguments."""
+                  recording: Recording | None = None, model: Any | None = None,
+                  background: bool = True) -> Session:
+    """The shared setup of ``replay`` / ``serve`` from their parsed arguments.
+
+    With ``background`` the WMINet forward pass runs on a thread while the caller goes on (see
+    :class:`Session`); the results are the same either way.
+    """
     rec = recording if recording is not None else load_recording(args.recording)
     explicit = getattr(args, "runs", None) is not None
     names = [n.strip() for n in str(args.runs if explicit else DEFAULT_RUNS).split(",") if n.strip()]
@@ -215,13 +281,13 @@ def build_session(args: argparse.Namespace, layout: LayoutConfig | None = None,
             need_wm = False
         source = ck
     if need_wm:
-        from wminet.checkpoint import load_checkpoint
-
-        if not hasattr(source, "config"):
-            source, _ = load_checkpoint(source)
+        source = load_wminet(source)
         wm_ids = tuple(source.config.imu_ids)
     imu_id = args.imu or default_imu(rec, wm_ids)
-    fixes = wminet_fixes(rec, source, imu_id) if need_wm else None
+    fixes: Any | None = None
+    if need_wm:
+        job = _wminet_job(rec, source, imu_id)
+        fixes = start_in_background(job) if background else job()
     extra: dict[str, Any] = {}
     if getattr(args, "heading", None):
         extra["heading"] = args.heading

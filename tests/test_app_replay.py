@@ -128,3 +128,63 @@ def test_replay_default_output_path_and_hint(tmp_path, monkeypatch, capsys):
     out = tmp_path / "out" / "wekf-default.rrd"
     assert out.is_file()
     assert f"rerun {out.relative_to(tmp_path)}" in printed or f"rerun {out}" in printed
+
+
+def _session_args(ck, runs="ekf,wekf"):
+    import argparse
+
+    return argparse.Namespace(recording=None, runs=runs, imu=None, checkpoint=str(ck), gnss_r_scale=1.0,
+                              wminet_r_scale=1.0, heading="truth")
+
+
+def test_background_inference_gives_the_same_fixes(replayed):
+    """WMINet on a background thread (the default) = in line = `wminet_fixes`, bit for bit."""
+    from app.sources import build_session
+
+    rec, ck, _ = replayed
+    bg = build_session(_session_args(ck), recording=rec)
+    fg = build_session(_session_args(ck), recording=rec, background=False)
+    assert fg.fixes_ready
+    ref = wminet_fixes(rec, ck, fg.specs[0].config.imu_id)
+    a, b = bg.fixes, fg.fixes
+    assert bg.fixes_ready and len(a.t_start) > 50
+    for fx in (a, b):
+        for f in ("t_start", "t_end", "d", "t_frame"):
+            np.testing.assert_array_equal(getattr(fx, f), getattr(ref, f))
+
+
+def test_session_waits_for_fixes_only_in_wminet_runs(replayed):
+    from concurrent.futures import Future
+
+    from app.rerun_log import LayoutConfig
+    from app.sources import Session
+
+    rec, _, _ = replayed
+    specs = run_specs(["ekf", "wekf"], default_imu(rec, ("RL", "RR")), heading="truth")
+    pending: Future = Future()
+    s = Session(rec, specs, pending, LayoutConfig())
+    trk = s.make_tracker(specs[0])  # ekf: built while WMINet is still "running"
+    assert trk.fixes is None and not s.fixes_ready
+    pending.set_exception(RuntimeError("inference failed"))
+    assert s.fixes_ready
+    with pytest.raises(RuntimeError, match="inference failed"):
+        s.make_tracker(specs[1])  # wekf: waits, and the background error reaches the caller
+
+
+def test_replay_setup_does_not_import_torch(replayed):
+    """`wekf replay`'s setup reads and runs the checkpoint without torch (its import is ~2 s CPU)."""
+    import subprocess
+    import sys
+
+    _, ck, _ = replayed
+    code = ("import sys, argparse\n"
+            "from app.sources import build_session\n"
+            f"a = argparse.Namespace(recording=None, runs='ekf,wekf', imu=None, checkpoint={str(ck)!r},\n"
+            "                       gnss_r_scale=1.0, wminet_r_scale=1.0, heading='truth')\n"
+            "s = build_session(a)\n"
+            "assert len(s.fixes.t_start) > 100\n"
+            "print(sorted(m for m in sys.modules if m.split('.')[0] == 'torch'))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                         cwd=str(__import__("pathlib").Path(__file__).resolve().parents[1]))
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"

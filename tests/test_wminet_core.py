@@ -339,14 +339,34 @@ def test_predict_windows_batches_and_restores_training_mode(model, rec):
     np.testing.assert_allclose(v, np.exp(lv1.double().numpy()), rtol=1e-5)
 
 
-def test_blas_threads_is_scoped_to_the_block():
-    from wminet.inference import _openblas_local_setter
+def test_blas_threads_limits_and_restores_across_threads():
+    import threading
 
-    setter = _openblas_local_setter()
-    if setter is None:
+    from wminet.inference import _openblas_api
+
+    api = _openblas_api()
+    if api is None:
         pytest.skip("numpy is not linked to its bundled OpenBLAS here")
-    before = setter(1)
-    setter(before)  # read the current value, put it back
-    with blas_threads(1):
-        assert setter(1) == 1
-    assert setter(before) == before
+    get, set_ = api
+    before = get()
+    set_(2)
+    try:
+        inside = []
+        entered, release = threading.Event(), threading.Event()
+
+        def other() -> None:
+            with blas_threads(1):
+                entered.set()
+                release.wait(5)
+
+        th = threading.Thread(target=other)
+        th.start()
+        entered.wait(5)
+        with blas_threads(1):
+            inside.append(get())
+        inside.append(get())  # the other thread is still inside: the limit stays
+        release.set()
+        th.join(5)
+        assert inside == [1, 1] and get() == 2  # restored when the last block left
+    finally:
+        set_(before)

@@ -30,6 +30,7 @@ import hashlib
 import json
 import os
 import pickle
+import threading
 import zipfile
 from collections import OrderedDict
 from collections.abc import Iterator
@@ -52,7 +53,7 @@ if TYPE_CHECKING:
 TORCH_BATCH = 256
 # Windows per numpy chunk: the same cache argument; 128-512 measured within 5 % of each other.
 NUMPY_BATCH = 256
-# OpenBLAS threads for the numpy forward pass (this thread only). Measured on this 2-core machine
+# OpenBLAS threads during the numpy forward pass (see blas_threads). Measured on this 2-core machine
 # while other jobs ran: 1 thread 0.65 s CPU / 1.1 s wall, numpy's default 2 threads 2.5 s CPU /
 # 6-10 s wall (OpenBLAS workers spin while waiting for a core). One thread also leaves the other
 # core to the filters when inference runs in the background (app.sources.build_session).
@@ -102,31 +103,70 @@ class Predictions:
 
 
 @functools.cache
-def _openblas_local_setter() -> Any:
-    """numpy's bundled OpenBLAS ``openblas_set_num_threads_local`` (per-thread), or ``None``."""
+def _openblas_api() -> tuple[Any, Any] | None:
+    """``(get_num_threads, set_num_threads)`` of numpy's bundled OpenBLAS, or ``None``.
+
+    Found by name in the library numpy ships (``numpy.libs``); already loaded, so ``CDLL`` only
+    returns a handle to it. Process-wide setting: OpenBLAS keeps one thread count for all callers
+    (its ``openblas_set_num_threads_local`` also changes the global value in this build; checked).
+    """
     libs = Path(np.__file__).resolve().parent.parent / "numpy.libs"
-    for lib in sorted(libs.glob("libscipy_openblas*.so*")):
+    for path in sorted(libs.glob("libscipy_openblas*.so*")):
         try:
-            fn = ctypes.CDLL(str(lib)).openblas_set_num_threads_local
-        except (OSError, AttributeError):
+            lib = ctypes.CDLL(str(path))
+        except OSError:
             continue
-        fn.argtypes, fn.restype = [ctypes.c_int], ctypes.c_int
-        return fn
+        for get_name, set_name in (
+            ("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads64_"),
+            ("scipy_openblas_get_num_threads", "scipy_openblas_set_num_threads"),
+            ("openblas_get_num_threads", "openblas_set_num_threads"),
+        ):
+            get, set_ = getattr(lib, get_name, None), getattr(lib, set_name, None)
+            if get is not None and set_ is not None:
+                get.argtypes, get.restype = [], ctypes.c_int
+                set_.argtypes, set_.restype = [ctypes.c_int], None
+                return get, set_
     return None
+
+
+class _BlasLimit:
+    """Reference-counted process-wide OpenBLAS thread limit (see :func:`blas_threads`)."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.users = 0
+        self.saved = 0
+
+
+_BLAS_LIMIT = _BlasLimit()
 
 
 @contextlib.contextmanager
 def blas_threads(n: int | None) -> Iterator[None]:
-    """Limit numpy's OpenBLAS to ``n`` threads in the calling thread only (no-op if unavailable)."""
-    setter = _openblas_local_setter() if n else None
-    if setter is None:
+    """Run the block with numpy's OpenBLAS limited to ``n`` threads (no-op if not found).
+
+    The limit is process-wide (OpenBLAS has one), so it is reference-counted: the first block to
+    enter sets it, the last to leave restores the previous value, and blocks running at the same
+    time on several threads all see the first one's ``n`` (deterministic results for all of them).
+    """
+    api = _openblas_api() if n else None
+    if api is None:
         yield
         return
-    old = setter(int(n))
+    get, set_ = api
+    lim = _BLAS_LIMIT
+    with lim.lock:
+        if lim.users == 0:
+            lim.saved = int(get())
+            set_(int(n))
+        lim.users += 1
     try:
         yield
     finally:
-        setter(old)
+        with lim.lock:
+            lim.users -= 1
+            if lim.users == 0:
+                set_(lim.saved)
 
 
 # --- the numpy forward pass ----------------------------------------------------------------------
@@ -531,17 +571,26 @@ def predict(
     object is used as given (torch :class:`~wminet.model.WMINet` or :class:`NumpyWMINet`).
     """
     model = _as_model(model_or_checkpoint)
+    windows = make_windows(recording, model.config, targets=False)
+    return predict_from_windows(model, windows, wheel_centres_v(recording, model.config))
+
+
+def predict_from_windows(model: InferenceModel, windows: WindowSet, centres_v: np.ndarray) -> Predictions:
+    """:func:`predict` after the windows are cut: the forward pass and packing only.
+
+    Split out so a caller can cut windows (and see data errors) synchronously and run this part, the
+    expensive one, elsewhere (``app.sources`` runs it on a background thread). ``centres_v`` is
+    :func:`wminet.windows.wheel_centres_v` of the recording.
+    """
     cfg: WMINetConfig = model.config
-    ws = make_windows(recording, cfg, targets=False)
-    disp, var = predict_windows(model, ws)
-    c = wheel_centres_v(recording, cfg)
+    disp, var = predict_windows(model, windows)
     return Predictions(
-        t_start=ws.t_start,
-        t_end=ws.t_end,
+        t_start=windows.t_start,
+        t_end=windows.t_end,
         displacement=disp,
         frame=cfg.frame,
         imu_ids=tuple(cfg.imu_ids),
-        track=ws.track,
-        b0_v=c[1, :2] - c[0, :2],
+        track=windows.track,
+        b0_v=centres_v[1, :2] - centres_v[0, :2],
         variance=var,
     )
