@@ -80,24 +80,31 @@ def rodrigues(phi: np.ndarray) -> np.ndarray:
 _I3 = np.arange(3)
 
 
+@numba.njit(**NUMBA_OPTIONS)
 def dcm_to_quat1(C: np.ndarray) -> np.ndarray:
-    """Unit quaternion (scalar first, w >= 0) of one DCM (Shepperd's method)."""
-    c = C.tolist()
-    tr = c[0][0] + c[1][1] + c[2][2]
-    cands = (tr, c[0][0], c[1][1], c[2][2])
-    k = max(range(4), key=cands.__getitem__)
+    """Unit quaternion (scalar first, w >= 0) of one DCM (Shepperd's method); compiled."""
+    tr = C[0, 0] + C[1, 1] + C[2, 2]
+    k, best = 0, tr
+    for i in range(3):  # the largest of tr, C00, C11, C22 (first one on ties)
+        if C[i, i] > best:
+            k, best = i + 1, C[i, i]
+    q = np.empty(4)
+    c = C
     if k == 0:
-        q = [1.0 + tr, c[2][1] - c[1][2], c[0][2] - c[2][0], c[1][0] - c[0][1]]
+        q[0], q[1], q[2], q[3] = 1.0 + tr, C[2, 1] - C[1, 2], C[0, 2] - C[2, 0], C[1, 0] - C[0, 1]
     elif k == 1:
-        q = [c[2][1] - c[1][2], 1.0 + 2.0 * c[0][0] - tr, c[0][1] + c[1][0], c[0][2] + c[2][0]]
+        q[0], q[1] = c[2, 1] - c[1, 2], 1.0 + 2.0 * c[0, 0] - tr
+        q[2], q[3] = c[0, 1] + c[1, 0], c[0, 2] + c[2, 0]
     elif k == 2:
-        q = [c[0][2] - c[2][0], c[0][1] + c[1][0], 1.0 + 2.0 * c[1][1] - tr, c[1][2] + c[2][1]]
+        q[0], q[1] = c[0, 2] - c[2, 0], c[0, 1] + c[1, 0]
+        q[2], q[3] = 1.0 + 2.0 * c[1, 1] - tr, c[1, 2] + c[2, 1]
     else:
-        q = [c[1][0] - c[0][1], c[0][2] + c[2][0], c[1][2] + c[2][1], 1.0 + 2.0 * c[2][2] - tr]
+        q[0], q[1] = c[1, 0] - c[0, 1], c[0, 2] + c[2, 0]
+        q[2], q[3] = c[1, 2] + c[2, 1], 1.0 + 2.0 * c[2, 2] - tr
     n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]) ** 0.5
     if q[0] < 0.0:
         n = -n
-    return np.array(q) / n
+    return q / n
 
 
 def prefix_matmul(M: np.ndarray, inplace: bool = False) -> np.ndarray:
@@ -113,33 +120,40 @@ def prefix_matmul(M: np.ndarray, inplace: bool = False) -> np.ndarray:
     return out
 
 
+@numba.njit(**NUMBA_OPTIONS)
 def quat_mul1(p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Hamilton product of two (4,) quaternions (scalar first)."""
-    pw, px, py, pz = p.tolist()
-    qw, qx, qy, qz = q.tolist()
-    return np.array([
-        pw * qw - px * qx - py * qy - pz * qz,
-        pw * qx + px * qw + py * qz - pz * qy,
-        pw * qy - px * qz + py * qw + pz * qx,
-        pw * qz + px * qy - py * qx + pz * qw,
-    ])
+    """Hamilton product of two (4,) quaternions (scalar first); compiled."""
+    pw, px, py, pz = p[0], p[1], p[2], p[3]
+    qw, qx, qy, qz = q[0], q[1], q[2], q[3]
+    out = np.empty(4)
+    out[0] = pw * qw - px * qx - py * qy - pz * qz
+    out[1] = pw * qx + px * qw + py * qz - pz * qy
+    out[2] = pw * qy - px * qz + py * qw + pz * qx
+    out[3] = pw * qz + px * qy - py * qx + pz * qw
+    return out
 
 
+@numba.njit(**NUMBA_OPTIONS)
 def rotvec_to_quat1(phi: np.ndarray) -> np.ndarray:
-    """Exponential map of one rotation vector to a unit quaternion (exact, series near zero)."""
-    x, y, z = phi.tolist()
+    """Exponential map of one rotation vector to a unit quaternion (exact, series near zero); compiled."""
+    x, y, z = phi[0], phi[1], phi[2]
     a = math.sqrt(x * x + y * y + z * z)
     k = 0.5 - a * a / 48.0 if a < 1e-8 else math.sin(0.5 * a) / a
-    return np.array([math.cos(0.5 * a), k * x, k * y, k * z])
+    out = np.empty(4)
+    out[0], out[1], out[2], out[3] = math.cos(0.5 * a), k * x, k * y, k * z
+    return out
 
 
+@numba.njit(**NUMBA_OPTIONS)
 def normalize_quat1(q: np.ndarray) -> np.ndarray:
-    """Unit quaternion with a non-negative scalar part."""
-    w, x, y, z = q.tolist()
+    """Unit quaternion with a non-negative scalar part; compiled."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
     n = math.sqrt(w * w + x * x + y * y + z * z)
     if w < 0.0:
         n = -n
-    return np.array([w / n, x / n, y / n, z / n])
+    out = np.empty(4)
+    out[0], out[1], out[2], out[3] = w / n, x / n, y / n, z / n
+    return out
 
 
 def inv_small(A: np.ndarray) -> np.ndarray:
