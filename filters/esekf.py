@@ -34,7 +34,7 @@ from filters.mechanization import (
     mechanize_block,
     noise_covariance_rate,
 )
-from filters.small import dcm1, dcm_to_quat1, inv_small, normalize_quat1, quat_mul1, rotvec_to_quat1
+from filters.small import dcm1, inv_small, normalize_quat1, quat_mul1, rotvec_to_quat1
 from filters.state import BLOCKS, N_ERR, PHI, ImuNoise, NominalState, inject
 
 log = logging.getLogger(__name__)
@@ -227,6 +227,7 @@ class ESEKF:
         iso = all(np.ptp(self.qc[i : i + 3]) == 0.0 for i in (0, 3))
         self._GQG_const = np.diag(np.concatenate([np.zeros(3), self.qc])) if iso else None
         self._q_diag = np.concatenate([np.zeros(3), self.qc])
+        self._gyro_scale_var = float(noise.gyro_scale_sigma) ** 2
         self.settings = settings
         self.discretization: Discretization = discretization
         # the compiled kernel covers the default configuration (filters.kernels): increment samples,
@@ -336,16 +337,14 @@ class ESEKF:
         if t.size == 0:
             return
         if self.compiled:
-            dt = np.empty(t.size)
-            dt[0] = t[0] - self.t
-            np.subtract(t[1:], t[:-1], out=dt[1:])
-            if dt.min() <= 0.0:
-                raise ValueError(f"IMU times must increase past the filter time {self.t:.6f} s")
             x = self.x
-            p, v, C, Phi_b, Q_b = increment_block(
-                x.p_n, x.v_n, dcm1(x.q_nb), x.b_a, x.b_g, f_s, w_s, dt, self.w_prev,
-                self.settings.gravity, self._q_diag, self.noise.gyro_scale_sigma**2)
-            self.x = NominalState(p, v, dcm_to_quat1(C), x.b_a, x.b_g)
+            try:
+                p, v, q, Phi_b, Q_b = increment_block(
+                    x.p_n, x.v_n, dcm1(x.q_nb), x.b_a, x.b_g, t, self.t, f_s, w_s, self.w_prev,
+                    self.settings.gravity, self._q_diag, self._gyro_scale_var)
+            except ValueError as e:
+                raise ValueError(f"{e} {self.t:.6f} s") from None
+            self.x = NominalState(p, v, q, x.b_a, x.b_g)
             self.t = float(t[-1])
             self.f_prev = f_s[-1].copy()
             self.w_prev = w_s[-1].copy()

@@ -28,7 +28,7 @@ import numba
 import numpy as np
 
 from filters.small import NUMBA_OPTIONS as _NB
-from filters.small import dcm1
+from filters.small import dcm1, dcm_to_quat1
 
 
 @numba.njit(**_NB)
@@ -108,9 +108,10 @@ def increment_block(
     C_nb: np.ndarray,
     b_a: np.ndarray,
     b_g: np.ndarray,
+    t: np.ndarray,
+    t_prev: float,
     f_s: np.ndarray,
     w_s: np.ndarray,
-    dt: np.ndarray,
     w_prev: np.ndarray,
     gravity: float,
     q_diag: np.ndarray,
@@ -119,14 +120,15 @@ def increment_block(
     """Mechanize a block of increment samples and compose its first-order covariance terms.
 
     Inputs: the nominal state at the sample before the block (``p_n``, ``v_n`` (3,), ``C_nb`` (3, 3),
-    biases ``b_a``, ``b_g``), the block's raw samples ``f_s``, ``w_s`` (n, 3) and intervals ``dt`` (n,),
-    the raw gyro sample before the block ``w_prev`` (for the gyro-scale term), gravity [m/s^2], the
+    biases ``b_a``, ``b_g``), the block's sample times ``t`` (n,) after ``t_prev`` (the state's time; they
+    must increase, else ``ValueError``), raw samples ``f_s``, ``w_s`` (n, 3), the raw gyro sample before
+    the block ``w_prev`` (for the gyro-scale term), gravity [m/s^2], the
     white-noise densities ``q_diag`` (15,) (``Q_k = diag(q_diag) dt_k``) and ``gyro_scale_var`` (the
     gyro scale sigma squared: ``Q_k`` gains ``s^2 |w_k - w_{k-1}|^2`` on the gyro-bias diagonal).
 
-    Returns ``(p_end, v_end, C_end, Phi, Q)``.
+    Returns ``(p_end, v_end, q_end, Phi, Q)`` (``q_end`` the normalized end attitude quaternion).
     """
-    n = dt.shape[0]
+    n = t.shape[0]
     p = p_n.copy()
     v = v_n.copy()
     C = C_nb.copy()
@@ -138,8 +140,12 @@ def increment_block(
     Fv = np.empty((3, 3))
     Cdt = np.empty((3, 3))
     wp0, wp1, wp2 = w_prev[0], w_prev[1], w_prev[2]
+    t_last = t_prev
     for k in range(n):
-        h = dt[k]
+        h = t[k] - t_last
+        t_last = t[k]
+        if not h > 0.0:
+            raise ValueError("IMU times must increase past the filter time")
         # attitude: half increment E, midpoint C E, end C E E
         _exp_so3((w_s[k, 0] - b_g[0]) * (0.5 * h), (w_s[k, 1] - b_g[1]) * (0.5 * h),
                  (w_s[k, 2] - b_g[2]) * (0.5 * h), E)
@@ -186,7 +192,7 @@ def increment_block(
         for i in range(3):
             for j in range(3):
                 C[i, j] = Cn[i, j]
-    return p, v, C, Phi, Q
+    return p, v, dcm_to_quat1(C), Phi, Q
 
 
 @numba.njit(**_NB)

@@ -68,7 +68,8 @@ def test_increment_block_kernel_equals_numpy_block_and_compose() -> None:
                          0.01 * rng.normal(size=3))
         f = rng.normal(size=(n, 3)) * 5 + [0.0, 0.0, 9.8]
         w = rng.normal(size=(n, 3)) * 30  # a spinning wheel: ~0.25 rad per sample
-        dt = (1 + 0.05 * rng.random(n)) / 120
+        t = 10.0 + np.cumsum((1 + 0.05 * rng.random(n)) / 120)
+        dt = np.diff(np.concatenate([[10.0], t]))  # the intervals the kernel sees
         w_prev = rng.normal(size=3)
         q_diag = np.concatenate([np.zeros(3), rng.random(12) * 1e-3])
         s2 = 1e-4
@@ -78,13 +79,16 @@ def test_increment_block_kernel_equals_numpy_block_and_compose() -> None:
         for i in (12, 13, 14):
             Qd[:, i, i] += s2 * np.sum(dw * dw, axis=1)
         Phi_ref, Q_ref = compose(Phi, Qd)
-        p, v, C, Phi_k, Q_k = increment_block(x.p_n, x.v_n, dcm1(x.q_nb), x.b_a, x.b_g, f, w, dt, w_prev,
-                                              9.81, q_diag, s2)
+        p, v, q_end, Phi_k, Q_k = increment_block(x.p_n, x.v_n, dcm1(x.q_nb), x.b_a, x.b_g, t, 10.0, f, w,
+                                                  w_prev, 9.81, q_diag, s2)
         np.testing.assert_allclose(p, res.p_n[-1], atol=1e-12)
         np.testing.assert_allclose(v, res.v_n[-1], atol=1e-12)
-        np.testing.assert_allclose(C, res.C[-1], atol=1e-12)
+        np.testing.assert_allclose(dcm1(q_end), res.C[-1], atol=1e-12)
         assert np.abs(Phi_k - Phi_ref).max() <= 1e-13 * np.abs(Phi_ref).max()
         assert np.abs(Q_k - Q_ref).max() <= 1e-13 * np.abs(Q_ref).max()
+        with pytest.raises(ValueError, match="must increase"):
+            increment_block(x.p_n, x.v_n, dcm1(x.q_nb), x.b_a, x.b_g, t, t[-1], f, w, w_prev, 9.81, q_diag,
+                            s2)
 
 
 def test_health_kernel_matches_cholesky_and_finiteness() -> None:
