@@ -213,3 +213,12 @@ def test_parallel_worker_failure_and_death_are_reported(session):
     eng._runs["ekf"].tracker.advance_to = lambda t: os._exit(3)
     with pytest.raises(RuntimeError, match=r"run 'ekf' died \(exit code 3\)"):
         eng.run_to_end()
+
+
+def test_replay_outages_are_merged_so_the_replay_never_seeks_back():
+    from app.commands.replay import parse_outages
+
+    assert parse_outages(["15:30", "10:20", "40:50", "50:55"]) == [(10.0, 30.0), (40.0, 55.0)]
+    assert parse_outages(["1:2", "3:4"]) == [(1.0, 2.0), (3.0, 4.0)]
+    with pytest.raises(SystemExit, match="START < END"):
+        parse_outages(["5:5"])

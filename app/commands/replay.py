@@ -54,7 +54,9 @@ def add_parser(subparsers: Any, name: str, help: str) -> argparse.ArgumentParser
 
 
 def parse_outages(items: list[str]) -> list[tuple[float, float]]:
-    """``["60:90", ...]`` -> ``[(60.0, 90.0), ...]``, validated and sorted."""
+    """``["60:90", ...]`` -> ``[(60.0, 90.0), ...]``, validated, sorted, and overlapping or touching
+    outages merged (they are applied by seeking forward; an overlap would otherwise seek backwards and
+    log the overlap twice into the one .rrd)."""
     out = []
     for s in items:
         try:
@@ -64,7 +66,13 @@ def parse_outages(items: list[str]) -> list[tuple[float, float]]:
         if not b > a >= 0:
             raise SystemExit(f"--outage {s!r}: need 0 <= START < END")
         out.append((a, b))
-    return sorted(out)
+    merged: list[tuple[float, float]] = []
+    for a, b in sorted(out):
+        if merged and a <= merged[-1][1]:
+            merged[-1] = (merged[-1][0], max(merged[-1][1], b))
+        else:
+            merged.append((a, b))
+    return merged
 
 
 def run(args: argparse.Namespace) -> int:
