@@ -1,82 +1,140 @@
-"""Benchmark: WMINet inference on a 10-minute recording (target <= 1 s on this 2-core CPU).
+"""Benchmark: WMINet inference on a 10-minute recording, the old torch path vs the numpy path.
 
-Usage: ``.venv/bin/python benchmarks/bench_wminet.py [--checkpoint PATH] [--threads N]``.
+Usage: ``.venv/bin/python benchmarks/bench_wminet.py [--checkpoint PATH] [--threads N] [--repeat R]``.
 Uses the shipped pretrained checkpoint if present (else an untrained default network) and a
-10-minute simulated robot recording (``recordings.simulate`` if available, else a synthetic one).
-Reports windowing time, forward time and total, best of 3 runs.
+10-minute simulated robot recording. All numbers come from this one run (CPU time, best of R):
+
+1. forward pass over every window: the previous ``predict_windows`` (one torch call over all
+   windows), torch in batches of ``TORCH_BATCH``, and :class:`wminet.inference.NumpyWMINet`;
+2. what ``wekf replay`` pays for WMINet in a fresh process: imports + checkpoint load + windows +
+   forward, old (``import torch``, ``load_checkpoint``, torch forward) vs new
+   (``load_inference_model`` + numpy forward, torch never imported). CPU of that region only
+   (interpreter start-up and reading the recording excluded).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
-import torch
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from wminet.checkpoint import load_checkpoint  # noqa: E402
-from wminet.config import WMINetConfig  # noqa: E402
-from wminet.inference import predict, predict_windows  # noqa: E402
-from wminet.model import WMINet, n_parameters  # noqa: E402
+from wminet.inference import TORCH_BATCH, NumpyWMINet, load_inference_model, predict_windows  # noqa: E402
 from wminet.windows import make_windows  # noqa: E402
 
 PRETRAINED = REPO / "wminet" / "checkpoints" / "wminet_rosbot_sim.pt"
 
+# Child process: the WMINet part of a replay's setup, timed from its first import on.
+_CHILD = r"""
+import json, resource, sys, time
+sys.path.insert(0, {repo!r})
+from recordings import load
+rec = load({rec!r})
+def cpu():
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+c0, t0 = cpu(), time.perf_counter()
+if {mode!r} == "old":
+    import numpy as np
+    import torch
+    torch.set_num_threads({threads})
+    from wminet.checkpoint import load_checkpoint
+    from wminet.windows import make_windows
+    model, _ = load_checkpoint({ck!r})
+    ws = make_windows(rec, model.config, targets=False)
+    with torch.inference_mode():  # the previous predict_windows: one call over all windows
+        d, _ = model(torch.from_numpy(np.ascontiguousarray(ws.x, dtype=np.float32)))
+    n = len(d)
+else:
+    from wminet.inference import predict
+    n = len(predict({ck!r}, rec))
+print(json.dumps(dict(cpu=cpu() - c0, wall=time.perf_counter() - t0, n=n, torch="torch" in sys.modules)))
+"""
+
 
 def ten_minute_recording():
-    try:
-        from recordings.simulate import SimConfig, simulate
+    from recordings.simulate import SimConfig, simulate
 
-        return simulate(SimConfig(duration=600.0)), "recordings.simulate"
-    except Exception as exc:  # simulator missing or a different signature: fall back
-        sys.path.insert(0, str(REPO / "tests"))
-        from test_wminet_synth import synth_recording
+    return simulate(SimConfig(duration=600.0))
 
-        return synth_recording(seed=0, duration=600.0), f"synthetic ({type(exc).__name__}: {exc})"
+
+def _best_cpu(fn, repeat: int) -> tuple[float, object]:
+    best, out = float("inf"), None
+    for _ in range(repeat):
+        c0 = time.process_time()
+        out = fn()
+        best = min(best, time.process_time() - c0)
+    return best, out
+
+
+def _child(mode: str, rec_path: Path, ck: Path, threads: int, repeat: int) -> dict:
+    code = _CHILD.format(repo=str(REPO), rec=str(rec_path), ck=str(ck), mode=mode, threads=threads)
+    runs = []
+    for _ in range(repeat):
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+        runs.append(json.loads(out.stdout.strip().splitlines()[-1]))
+    return min(runs, key=lambda r: r["cpu"])
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--checkpoint", type=Path, default=PRETRAINED)
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    ap.add_argument("--repeat", type=int, default=3)
     a = ap.parse_args()
+    import torch
+
+    from wminet.checkpoint import load_checkpoint, save_checkpoint
+    from wminet.config import WMINetConfig
+    from wminet.model import WMINet, n_parameters
+
     torch.set_num_threads(a.threads)
-    if a.checkpoint.is_file():
-        model, _ = load_checkpoint(a.checkpoint)
-        what = str(a.checkpoint)
-    else:
-        model, what = WMINet(WMINetConfig()), "untrained default network"
-    rec, src = ten_minute_recording()
-    print(f"model: {what} ({n_parameters(model)} parameters); recording: {rec.duration:.0f} s from {src}")
-    tw, tf, tt, cpu = [], [], [], []
-    for _ in range(3):
-        t0 = time.perf_counter()
-        ws = make_windows(rec, model.config, targets=False)
-        t1 = time.perf_counter()
-        predict_windows(model, ws)
-        t2 = time.perf_counter()
-        c0 = time.process_time()
-        pr = predict(model, rec)
-        t3 = time.perf_counter()
-        cpu.append(time.process_time() - c0)
-        tw.append(t1 - t0)
-        tf.append(t2 - t1)
-        tt.append(t3 - t2)
-    print(f"windows: {len(pr)} x {model.config.window_samples} samples")
-    print(
-        f"make_windows {min(tw):.3f} s | forward {min(tf):.3f} s | predict() total {min(tt):.3f} s "
-        f"(target <= 1 s) | {1e3 * min(tt) / len(pr):.3f} ms/window"
-    )
-    print(
-        f"predict() CPU time {min(cpu):.3f} s over {a.threads} thread(s) (idle-machine wall time ~ "
-        f"CPU time / threads; compare with `uptime` load)"
-    )
-    assert np.all(np.isfinite(pr.displacement))
+    with tempfile.TemporaryDirectory() as tmp:
+        ck = a.checkpoint
+        if not ck.is_file():
+            ck = save_checkpoint(WMINet(WMINetConfig()), Path(tmp) / "untrained.pt")
+        model, _ = load_checkpoint(ck)
+        nm = load_inference_model(ck)
+        rec = ten_minute_recording()
+        print(f"model: {ck} ({n_parameters(model)} parameters); recording: {rec.duration:.0f} s simulated; "
+              f"torch threads {a.threads}; CPU seconds, best of {a.repeat}")
+        t_win, ws = _best_cpu(lambda: make_windows(rec, model.config, targets=False), a.repeat)
+        x = np.ascontiguousarray(ws.x, dtype=np.float32)
+
+        def torch_one_call():
+            with torch.inference_mode():
+                return model(torch.from_numpy(x))[0].double().numpy()
+
+        t_old, d_old = _best_cpu(torch_one_call, a.repeat)
+        t_tb, (d_tb, _) = _best_cpu(lambda: predict_windows(model, ws), a.repeat)
+        t_np, (d_np, _) = _best_cpu(lambda: predict_windows(nm, ws), a.repeat)
+        scale = float(np.abs(d_old).max())
+        print(f"windows: {len(ws)} x {model.config.window_samples} samples; make_windows {t_win:.3f} s")
+        print(f"forward, torch one call (old)     {t_old:.3f} s")
+        print(f"forward, torch batches of {TORCH_BATCH}     {t_tb:.3f} s  ({t_old / t_tb:.2f}x vs old)")
+        print(f"forward, numpy (NumpyWMINet)      {t_np:.3f} s  ({t_old / t_np:.2f}x vs old); max |numpy - "
+              f"torch| {np.abs(d_np - d_old).max():.2g} m of max {scale:.2g} m")
+        assert isinstance(nm, NumpyWMINet) and np.all(np.isfinite(d_np))
+
+        from recordings import save
+
+        rec_path = Path(tmp) / "rec600.wekf"
+        save(rec, rec_path)
+        old = _child("old", rec_path, ck, a.threads, a.repeat)
+        new = _child("new", rec_path, ck, a.threads, a.repeat)
+        print("replay's WMINet part in a fresh process (imports + load + windows + forward):")
+        print(f"  old (torch): CPU {old['cpu']:.2f} s, wall {old['wall']:.2f} s")
+        print(f"  new (numpy): CPU {new['cpu']:.2f} s, wall {new['wall']:.2f} s, "
+              f"torch imported: {new['torch']}")
+        print(f"  ratio old / new CPU: {old['cpu'] / new['cpu']:.2f}x")
     return 0
 
 
