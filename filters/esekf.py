@@ -384,12 +384,13 @@ class ESEKF:
         z = np.asarray(z, dtype=float).reshape(-1)
         m = z.size
         H = np.asarray(H, dtype=float)
-        if H.shape[1] == N_ERR and self.dim > N_ERR:
-            H_full = np.zeros((m, self.dim))
+        d = self.kf.P.shape[0]
+        if H.shape[1] == N_ERR and d > N_ERR:
+            H_full = np.zeros((m, d))
             H_full[:, :N_ERR] = H
             H = H_full
-        if H.shape != (m, self.dim):
-            raise ValueError(f"H has shape {H.shape}, expected ({m}, {self.dim})")
+        if H.shape != (m, d):
+            raise ValueError(f"H has shape {H.shape}, expected ({m}, {d})")
         R = np.asarray(R, dtype=float).reshape(m, m)
         y = z - np.asarray(h, dtype=float).reshape(m)
         gate = _chi2_gate(gate_prob, m) if gate_prob is not None else None
@@ -406,9 +407,9 @@ class ESEKF:
         rec = UpdateRecord(t_rec, kind, z.copy(), y, S, nis, accepted, m, gate)
         if not accepted:
             return rec
-        self.kf.x = np.zeros((self.dim, 1))
+        # kf.x is zero here: closed loop (reset after every injection, and predict maps 0 to 0)
         self.kf.update(as_column(y, m), R=R, H=H)
-        if self.kf.x.shape != (self.dim, 1):
+        if self.kf.x.shape != (d, 1):
             raise RuntimeError(f"filterpy state became {self.kf.x.shape}: z was not a column")
         dx = self.kf.x[:, 0].copy()
         self._inject(dx)
