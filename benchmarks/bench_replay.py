@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
+import os
 import statistics
 import sys
 import tempfile
@@ -60,21 +61,49 @@ def checkpoint(tmp: Path) -> tuple[Path, str]:
     return save_checkpoint(WMINet(WMINetConfig()), tmp / "untrained.pt"), "UNTRAINED network (no shipped one)"
 
 
-def bench_cli(rec_path: Path, ck: Path, out: Path, heading: str) -> tuple[float, float]:
-    from app.cli import main
+def _timed_process(argv: list[str]) -> tuple[float, float]:
+    """Run ``argv`` as a fresh process: (wall, CPU) seconds, CPU including its worker processes
+    (RUSAGE_CHILDREN counts every waited-for descendant)."""
+    import resource
+    import subprocess
 
-    t0, c0 = time.perf_counter(), time.process_time()
-    code = main(["-q", "replay", str(rec_path), "--runs", "ekf,wekf", "--checkpoint", str(ck),
-                 "--rrd", str(out), "--heading", heading])
-    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-    assert code == 0 and out.is_file()
-    return wall, cpu
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    subprocess.run(argv, check=True, cwd=REPO, stdout=subprocess.DEVNULL)
+    wall = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+
+
+def bench_cli(rec_path: Path, ck: Path, out: Path, heading: str) -> dict[str, float]:
+    """``wekf replay`` end to end in a fresh process, and the fixed start-up cost in another one.
+
+    Start-up: a process that imports what ``wekf replay`` imports and loads the compiled filter kernels
+    (the numba cache), then exits; it does not grow with the recording's length.
+    """
+    argv = [sys.executable, "-m", "app.cli", "-q", "replay", str(rec_path), "--runs", "ekf,wekf",
+            "--checkpoint", str(ck), "--rrd", str(out), "--heading", heading]
+    _timed_process(argv)  # warm-up: OS file cache, numba kernel cache
+    wall, cpu = _timed_process(argv)
+    assert out.is_file()
+    startup = ("import app.cli, app.commands.replay, app.export, app.rerun_log, app.sources, rerun; "
+               "import filters.tracker, wminet.inference, recordings; "
+               "from filters.kernels import increment_block")
+    s_wall, s_cpu = _timed_process([sys.executable, "-c", startup])
+    return {"wall": wall, "cpu": cpu, "startup_wall": s_wall, "startup_cpu": s_cpu}
+
+
+def _cpu() -> float:
+    """CPU seconds of this process plus its waited-for workers (the parallel engine forks some)."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
 
 
 def bench_breakdown(rec, ck: Path, heading: str, t_end: float | None = None) -> dict[str, float]:
-    """Engine timings: WMINet, filters alone (no logging), filters + logging to an .rrd."""
+    """Engine timings: WMINet, filters alone (serial and parallel, no logging), filters + logging."""
     import argparse as ap
 
+    from app.engine import EngineConfig
     from app.export import write_rrd
     from app.rerun_log import blueprint
     from app.sources import build_session
@@ -83,30 +112,30 @@ def bench_breakdown(rec, ck: Path, heading: str, t_end: float | None = None) -> 
                         wminet_r_scale=1.0, heading=heading)
     t0 = time.perf_counter()
     session = build_session(args, recording=rec)
+    session.fixes  # noqa: B018 - waits for the background WMINet inference
     t_wm = time.perf_counter() - t0
-    eng = session.engine()
-    t0, c0 = time.perf_counter(), time.process_time()
-    if t_end is None:
-        eng.run_to_end()
-    else:
-        eng.seek_now(t_end)
-    t_filter, c_filter = time.perf_counter() - t0, time.process_time() - c0
+    out: dict[str, float] = {"wminet_s": t_wm}
 
-    def fill(r):
-        e = session.engine(rerun_factory=lambda _g: r)
+    def run(e) -> None:
         if t_end is None:
             e.run_to_end()
         else:
             e.seek_now(t_end)
 
+    for tag, workers in (("serial", 1), ("parallel", 0)):
+        eng = session.engine(config=EngineConfig(layout=session.layout, workers=workers))
+        t0, c0 = time.perf_counter(), _cpu()
+        run(eng)
+        out[f"filters_{tag}_s"], out[f"filters_{tag}_cpu_s"] = time.perf_counter() - t0, _cpu() - c0
+
     with tempfile.TemporaryDirectory() as d:
-        t0, c0 = time.perf_counter(), time.process_time()
-        write_rrd(Path(d) / "b.rrd", fill, blueprint=blueprint(rec, ("ekf", "wekf")))
-        t_logged, c_logged = time.perf_counter() - t0, time.process_time() - c0
+        t0, c0 = time.perf_counter(), _cpu()
+        write_rrd(Path(d) / "b.rrd", lambda r: run(session.engine(rerun_factory=lambda _g: r)),
+                  blueprint=blueprint(rec, ("ekf", "wekf")))
+        out["filters_and_logging_s"], out["filters_and_logging_cpu_s"] = time.perf_counter() - t0, _cpu() - c0
     st = eng.status
-    return {"wminet_s": t_wm, "filters_s": t_filter, "filters_and_logging_s": t_logged,
-            "filters_cpu_s": c_filter, "filters_and_logging_cpu_s": c_logged,
-            "prmse_ekf": st.runs["ekf"].prmse, "prmse_wekf": st.runs["wekf"].prmse}
+    out.update(prmse_ekf=st.runs["ekf"].prmse, prmse_wekf=st.runs["wekf"].prmse)
+    return out
 
 
 def bench_naive(rec, ck: Path, heading: str, seconds: float) -> tuple[float, float]:
@@ -226,20 +255,31 @@ def main() -> int:
         save(rec, rec_path)
         ck, ck_note = checkpoint(tmp)
         print(f"WMINet: {ck_note}")
-        wall, cpu = bench_cli(rec_path, ck, tmp / "out.rrd", args.heading)
+        c = bench_cli(rec_path, ck, tmp / "out.rrd", args.heading)
         size = (tmp / "out.rrd").stat().st_size / 1e6
-        print("\n(wall = elapsed time on a shared machine; CPU = this process's CPU time)")
-        print(f"`wekf replay` (both runs, .rrd {size:.1f} MB): wall {wall:.2f} s = "
+        wall, cpu = c["wall"], c["cpu"]
+        print("\n(wall = elapsed time on a shared machine; CPU = CPU time of the process and its workers)")
+        print(f"`wekf replay` in a fresh process (both runs, .rrd {size:.1f} MB): wall {wall:.2f} s = "
               f"{rec.duration / wall:.0f}x real time; CPU {cpu:.2f} s = {rec.duration / cpu:.0f}x")
+        sw, sc = c["startup_wall"], c["startup_cpu"]
+        print(f"  of which start-up (imports, kernel cache; independent of the length): wall {sw:.2f} s, "
+              f"CPU {sc:.2f} s; after start-up: wall {wall - sw:.2f} s = {rec.duration / (wall - sw):.0f}x "
+              f"real time, CPU {cpu - sc:.2f} s = {rec.duration / (cpu - sc):.0f}x")
         b = bench_breakdown(rec, ck, args.heading)
         fl, flc = b["filters_and_logging_s"], b["filters_and_logging_cpu_s"]
-        print(f"  breakdown: WMINet + setup {b['wminet_s']:.2f} s; filters alone wall {b['filters_s']:.2f} s "
-              f"/ CPU {b['filters_cpu_s']:.2f} s ({rec.duration / b['filters_cpu_s']:.0f}x); filters + Rerun "
-              f"logging wall {fl:.2f} s / CPU {flc:.2f} s (logging ~{flc - b['filters_cpu_s']:.2f} s CPU)")
+        fs, fsc = b["filters_serial_s"], b["filters_serial_cpu_s"]
+        fp, fpc = b["filters_parallel_s"], b["filters_parallel_cpu_s"]
+        print(f"  breakdown (in this process): WMINet + setup {b['wminet_s']:.2f} s wall;")
+        print(f"    both filters, serial:   wall {fs:.2f} s, CPU {fsc:.2f} s "
+              f"({rec.duration / fs:.0f}x real time)")
+        print(f"    both filters, parallel: wall {fp:.2f} s, CPU {fpc:.2f} s ({rec.duration / fp:.0f}x); "
+              f"speed-up {fs / fp:.2f}x wall")
+        print(f"    parallel filters + Rerun logging to .rrd: wall {fl:.2f} s, CPU {flc:.2f} s "
+              f"(logging ~{flc - fpc:.2f} s CPU)")
         ns = args.naive_seconds
         naive, naive_cpu = bench_naive(rec, ck, args.heading, ns)
         eng = bench_breakdown(rec, ck, args.heading, t_end=rec.t_start + ns)
-        ew, ec = eng["filters_and_logging_s"], eng["filters_and_logging_cpu_s"]
+        ew, ec = eng["filters_and_logging_s"], eng["filters_and_logging_cpu_s"]  # parallel engine
         print(f"\nfirst {ns:g} s, both runs, filters + logging:")
         print(f"  naive per-sample loop + per-sample rr.log: wall {naive:.2f} s, CPU {naive_cpu:.2f} s "
               f"= {ns / naive_cpu:.1f}x real time (CPU)")
