@@ -297,6 +297,44 @@ def test_numpy_forward_equals_torch(kw, rec):
         assert lv_n is None and lv_t is None
 
 
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {"frame": "v", "variance_head": True},
+        {"frame": "n", "kernel_t": 3, "head_stride_t": 1, "fuse_stride_t": 3},
+        {"head_channels": (8, 12), "fuse_channels": 20, "kernel_t": 7, "head_stride_t": 3},
+        {"stride_s": 0.025},  # 3-sample stride, not a multiple of the 4-sample conv phase: fallback
+    ],
+)
+def test_shared_stream_forward_equals_torch_per_window(kw, rec):
+    """Overlapping windows share their conv work; the outputs stay those of separate windows."""
+    cfg = WMINetConfig(**kw)
+    torch.manual_seed(2)
+    model = WMINet(cfg, fit_normalization([make_windows(rec, cfg)])).eval()
+    with torch.no_grad():
+        for p in model.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    nm = NumpyWMINet.from_torch(model)
+    ws = make_windows(rec, cfg, targets=False)
+    keep = np.ones(len(ws), bool)
+    keep[40:47] = False  # a hole in the windows (as when windows touching a data gap are dropped)
+    x, starts = ws.x[keep], ws.starts[keep]
+    grid = imu_grid(rec, cfg)[1].astype(np.float32)
+    assert np.array_equal(x[5], grid[starts[5] : starts[5] + cfg.window_samples])
+    with torch.inference_mode():
+        d_t, _ = model(torch.from_numpy(x))
+    scale = float(d_t.abs().max())
+    d_s, _ = nm.forward_windows(x, starts, batch=64)  # several batches, one across the hole
+    np.testing.assert_allclose(d_s, d_t.numpy(), rtol=0, atol=2e-5 * scale)
+    # windows that are not slices of one stream (edited data) take the per-window path
+    x2 = x.copy()
+    x2[10, 60] += 1.0
+    d_2, _ = nm.forward_windows(x2, starts, batch=64)
+    np.testing.assert_array_equal(d_2[64:], d_s[64:])  # other batches unchanged
+    np.testing.assert_allclose(d_2, nm(x2)[0], rtol=0, atol=2e-5 * scale)
+    assert np.abs(d_2[10] - d_s[10]).max() > 1e-4 * scale  # the edit is seen, not overwritten
+
+
 def test_numpy_model_refuses_a_state_dict_of_another_shape(model):
     state = {n: v.numpy() for n, v in model.state_dict().items()}
     state["fc.1.weight"] = state["fc.1.weight"][:, :-1]

@@ -269,10 +269,10 @@ class NumpyWMINet:
         )
 
     def _head(self, zp: np.ndarray, weights: tuple[np.ndarray, ...], out: np.ndarray) -> None:
-        """One head on time-major padded input ``zp (T + 2p, B, 6)``; writes ``out (t_head, B, 2, c2)``."""
+        """One head on time-major padded input ``zp (L + 2p, B, 6)``; writes ``out (t_head(L), B, 2, c2)``."""
         w1, b1, w2, b2 = weights
         k, pd, s = self.config.kernel_t, self.config.kernel_t // 2, self.config.head_stride_t
-        th, b = self._t_head, zp.shape[1]
+        th, b = out.shape[0], zp.shape[1]
         col = np.concatenate([_shifted(zp, dt, th, s) for dt in range(k)], axis=-1)  # (th, B, k*6)
         h = col.reshape(th * b, k * 6) @ w1
         h += b1
@@ -287,52 +287,141 @@ class NumpyWMINet:
         np.maximum(g, 0.0, out=g)
         out[...] = g.reshape(out.shape)
 
-    def _forward_chunk(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    def _features(self, x: np.ndarray) -> np.ndarray:
+        """The three conv layers on ``x (B, L, 12)`` raw samples, any ``L``, zero-padded at both ends
+        like the network pads a window: ``(t_out(L), B, c3)`` time-major, after the last ReLU."""
         cfg = self.config
         k, pd = cfg.kernel_t, cfg.kernel_t // 2
         b, t = x.shape[0], x.shape[1]
         zp = np.zeros((t + 2 * pd, b, N_CHANNELS), np.float32)  # normalized, time-major, zero-padded
         np.subtract(x.transpose(1, 0, 2), self._mean, out=zp[pd : pd + t])
         zp[pd : pd + t] *= self._inv_std
-        th, c2 = self._t_head, cfg.head_channels[1]
+        th, c2 = (t + 2 * pd - k) // cfg.head_stride_t + 1, cfg.head_channels[1]
         hf = np.zeros((th + 2 * pd, b, 2, 2 * c2), np.float32)  # [gyro | acc] channels, time-padded
         self._head(np.ascontiguousarray(zp[..., 6:]), self._heads["gyro_head"], hf[pd : pd + th, ..., :c2])
         self._head(np.ascontiguousarray(zp[..., :6]), self._heads["acc_head"], hf[pd : pd + th, ..., c2:])
         hf = hf.reshape(th + 2 * pd, b, 4 * c2)
-        sf, to = cfg.fuse_stride_t, self._t_out
+        sf = cfg.fuse_stride_t
+        to = (th + 2 * pd - k) // sf + 1
         phases = [np.ascontiguousarray(hf[p::sf]) for p in range(sf)]  # strided taps -> contiguous
         f = phases[0][0:to].reshape(to * b, 4 * c2) @ self._wf[0]
         for dt in range(1, k):
             f += phases[dt % sf][dt // sf : dt // sf + to].reshape(to * b, 4 * c2) @ self._wf[dt]
         f += self._bf
         np.maximum(f, 0.0, out=f)
-        c3 = self._bf.shape[0]
-        f = f.reshape(to, b, c3).transpose(1, 0, 2).reshape(b, to * c3)  # torch's flatten, (t, c3)-ordered
+        return f.reshape(to, b, self._bf.shape[0])
+
+    def _fc(self, feat: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """Fully connected part on window features ``(t_out, B, c3)``."""
+        to, b, c3 = feat.shape
+        f = feat.transpose(1, 0, 2).reshape(b, to * c3)  # torch's flatten, in (t, c3) order (see _w1)
         f = f @ self._w1
         f += self._b1
         np.maximum(f, 0.0, out=f)
         f = f @ self._w2
         f += self._b2
         np.maximum(f, 0.0, out=f)
-        shape = (b, cfg.n_sub, 2, 2)
+        shape = (b, self.config.n_sub, 2, 2)
         disp = ((f @ self._w3 + self._b3) * self._y_scale).reshape(shape)
         logvar = None
         if self._wv is not None:
             logvar = (f @ self._wv + self._bv + np.float32(2.0 * np.log(self._y_scale))).reshape(shape)
         return disp, logvar
 
-    def __call__(self, x: np.ndarray, batch: int = NUMPY_BATCH) -> tuple[np.ndarray, np.ndarray | None]:
-        """``x (B, T, 12)`` raw float32 -> displacement ``(B, n_sub, 2, 2)`` [m], log-variance or None."""
+    def _check_input(self, x: np.ndarray) -> np.ndarray:
         x = np.asarray(x, dtype=np.float32)
         if x.ndim != 3 or x.shape[1] != self.config.window_samples or x.shape[2] != N_CHANNELS:
             raise ValueError(
                 f"WMINet expects (B, {self.config.window_samples}, {N_CHANNELS}) input, got {x.shape}"
             )
-        with blas_threads(NUMPY_BLAS_THREADS):
-            parts = [self._forward_chunk(x[i : i + batch]) for i in range(0, max(len(x), 1), batch)]
+        return x
+
+    @staticmethod
+    def _join(parts: list[tuple[np.ndarray, np.ndarray | None]]) -> tuple[np.ndarray, np.ndarray | None]:
         disp = np.concatenate([p[0] for p in parts])
-        logvar = None if parts[0][1] is None else np.concatenate([p[1] for p in parts])
+        logvar = None if parts[0][1] is None else np.concatenate([p[1] for p in parts])  # type: ignore[misc]
         return disp, logvar
+
+    def __call__(self, x: np.ndarray, batch: int = NUMPY_BATCH) -> tuple[np.ndarray, np.ndarray | None]:
+        """``x (B, T, 12)`` raw float32 -> displacement ``(B, n_sub, 2, 2)`` [m], log-variance or None."""
+        x = self._check_input(x)
+        with blas_threads(NUMPY_BLAS_THREADS):
+            parts = [self._fc(self._features(x[i : i + batch])) for i in range(0, max(len(x), 1), batch)]
+        return self._join(parts)
+
+    # -- overlapping windows: the conv layers once over the shared samples
+
+    @functools.cached_property
+    def _edges(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, int] | None:
+        """Which conv outputs of a window depend on its zero padding, and where to compute them.
+
+        Conv output ``t`` of a window reads input samples ``hs (fs t - 2p) - p .. hs (fs t + 2p) + p``.
+        Outputs whose span lies inside the window (``interior``) equal the same convolution over the
+        continuous sample stream; the others (``left``, ``right``) see the window's zero padding and
+        are computed on a short head slice ``[0, head_len)`` / tail slice ``[tail_start, T)`` of the
+        window (both whole multiples of ``hs fs`` so the strides stay in phase). ``None`` if no such
+        split exists for this config.
+        """
+        cfg = self.config
+        T, p, hs, fs = cfg.window_samples, cfg.kernel_t // 2, cfg.head_stride_t, cfg.fuse_stride_t
+        q = hs * fs
+        t = np.arange(self._t_out)
+        lo, hi = hs * (fs * t - 2 * p) - p, hs * (fs * t + 2 * p) + p
+        left, right = t[lo < 0], t[hi > T - 1]
+        interior = t[(lo >= 0) & (hi <= T - 1)]
+        if not len(interior) or (len(left) and len(right) and left.max() >= right.min()):
+            return None
+        head_len = -(-(int(hi[left].max()) + 1) // q) * q if len(left) else 0
+        tail_start = (int(lo[right].min()) // q) * q if len(right) else T
+        if head_len > T or tail_start < 0 or head_len + (T - tail_start) >= T:
+            return None  # the slices would cost as much as the whole window
+        return left, interior, right, head_len, tail_start
+
+    def forward_windows(
+        self, x: np.ndarray, starts: np.ndarray | None, batch: int = NUMPY_BATCH
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """Same result as ``self(x)`` for windows cut from one sample stream, computed with less work.
+
+        ``starts[w]`` is the stream index of window ``w``'s first sample (``WindowSet.starts``).
+        Windows of a recording overlap (1 s windows every 0.2 s: each sample is in 5 windows), and a
+        convolution of a window equals the convolution of the stream except near the window's ends,
+        where the window is zero-padded. So the conv layers run once over the stream, and only the
+        few padding-dependent outputs per window (:attr:`_edges`) run on short slices of the window:
+        ~2x less conv work for the shipped config; the fully connected part is per window as before.
+        Falls back to ``self(x)`` whenever the windows are not such slices (checked on the data).
+        """
+        x = self._check_input(x)
+        edges = self._edges
+        q = self.config.head_stride_t * self.config.fuse_stride_t
+        T = self.config.window_samples
+        if starts is None or edges is None or len(x) == 0:
+            return self(x, batch)
+        starts = np.asarray(starts, dtype=np.int64)
+        if starts.shape != (len(x),) or np.any(np.diff(starts) <= 0) or np.any((starts - starts[0]) % q):
+            return self(x, batch)
+        left, interior, right, head_len, tail_start = edges
+        parts = []
+        with blas_threads(NUMPY_BLAS_THREADS):
+            for i in range(0, len(x), batch):
+                xs, st = x[i : i + batch], starts[i : i + batch] - starts[i]
+                if st[-1] + T > len(xs) * T:  # long gaps between these windows: nothing to share
+                    parts.append(self._fc(self._features(xs)))
+                    continue
+                stream = np.zeros((int(st[-1]) + T, N_CHANNELS), np.float32)
+                idx = st[:, None] + np.arange(T)[None, :]
+                stream[idx] = xs
+                if not np.array_equal(stream[idx], xs):  # not slices of one stream (e.g. edited x)
+                    parts.append(self._fc(self._features(xs)))
+                    continue
+                s3 = self._features(stream[None])[:, 0]  # (t_out(stream), c3)
+                feat = np.empty((self._t_out, len(xs), s3.shape[1]), np.float32)
+                feat[interior] = s3[(st // q)[None, :] + interior[:, None]]
+                if len(left):
+                    feat[left] = self._features(xs[:, :head_len])[left]
+                if len(right):
+                    feat[right] = self._features(xs[:, tail_start:])[right - tail_start // q]
+                parts.append(self._fc(feat))
+        return self._join(parts)
 
     @classmethod
     def from_torch(cls, model: WMINet) -> NumpyWMINet:
@@ -536,7 +625,7 @@ def predict_windows(model: InferenceModel, windows: WindowSet) -> tuple[np.ndarr
     """
     x = np.ascontiguousarray(windows.x, dtype=np.float32)
     if isinstance(model, NumpyWMINet):
-        disp, logvar = model(x)
+        disp, logvar = model.forward_windows(x, windows.starts)
         var = None if logvar is None else np.exp(logvar.astype(np.float64))
         return disp.astype(np.float64), var
     return _predict_torch(model, x)

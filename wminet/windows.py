@@ -52,6 +52,9 @@ class WindowSet:
     target: np.ndarray | None  # (W, n_sub, 2 wheels, 2) displacement per sub-interval [m]
     yaw0: np.ndarray | None  # (W,) truth yaw at the window start [rad] (for evaluation)
     p0: np.ndarray | None  # (W, 2 wheels, 2) truth wheel-centre positions at the window start, ENU [m]
+    # (W,) index of each window's first sample on the common IMU grid: x[w] = grid[starts[w] : + T].
+    # Lets inference share the conv work of overlapping windows (wminet.inference.NumpyWMINet).
+    starts: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.x.shape[0])
@@ -228,6 +231,7 @@ def make_windows(recording: Recording, config: WMINetConfig, targets: bool = Tru
         target=target,
         yaw0=yaw0,
         p0=p0,
+        starts=starts,
     )
 
 
