@@ -5,7 +5,8 @@ Uses the shipped pretrained checkpoint if present (else an untrained default net
 10-minute simulated robot recording. All numbers come from this one run (CPU time, best of R):
 
 1. forward pass over every window: the previous ``predict_windows`` (one torch call over all
-   windows), torch in batches of ``TORCH_BATCH``, and :class:`wminet.inference.NumpyWMINet`;
+   windows), torch in batches of ``TORCH_BATCH``, :class:`wminet.inference.NumpyWMINet` window by
+   window, and its shared-stream path (``forward_windows``: what ``predict`` uses);
 2. what ``wekf replay`` pays for WMINet in a fresh process: imports + checkpoint load + windows +
    forward, old (``import torch``, ``load_checkpoint``, torch forward) vs new
    (``load_inference_model`` + numpy forward, torch never imported). CPU of that region only
@@ -115,13 +116,16 @@ def main() -> int:
 
         t_old, d_old = _best_cpu(torch_one_call, a.repeat)
         t_tb, (d_tb, _) = _best_cpu(lambda: predict_windows(model, ws), a.repeat)
+        t_npw, (d_npw, _) = _best_cpu(lambda: nm(x), a.repeat)
         t_np, (d_np, _) = _best_cpu(lambda: predict_windows(nm, ws), a.repeat)
         scale = float(np.abs(d_old).max())
         print(f"windows: {len(ws)} x {model.config.window_samples} samples; make_windows {t_win:.3f} s")
         print(f"forward, torch one call (old)     {t_old:.3f} s")
         print(f"forward, torch batches of {TORCH_BATCH}     {t_tb:.3f} s  ({t_old / t_tb:.2f}x vs old)")
-        print(f"forward, numpy (NumpyWMINet)      {t_np:.3f} s  ({t_old / t_np:.2f}x vs old); max |numpy - "
-              f"torch| {np.abs(d_np - d_old).max():.2g} m of max {scale:.2g} m")
+        print(f"forward, numpy per window         {t_npw:.3f} s  ({t_old / t_npw:.2f}x vs old); max |numpy - "
+              f"torch| {np.abs(d_npw - d_old).max():.2g} m of max {scale:.2g} m")
+        print(f"forward, numpy shared stream      {t_np:.3f} s  ({t_old / t_np:.2f}x vs old, "
+              f"{t_npw / t_np:.2f}x vs per window); max |numpy - torch| {np.abs(d_np - d_old).max():.2g} m")
         assert isinstance(nm, NumpyWMINet) and np.all(np.isfinite(d_np))
 
         from recordings import save
