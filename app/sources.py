@@ -155,19 +155,31 @@ def _wminet_job(recording: Recording, model: Any, imu_id: str, select: FixSelect
     return finish
 
 
-def start_in_background(job: Callable[[], Any], name: str = "wekf-wminet") -> Future:
-    """Run ``job`` on a daemon thread; the returned future holds its result or its exception."""
-    fut: Future = Future()
-    fut.set_running_or_notify_cancel()
+class BackgroundJob:
+    """A function running on a daemon thread. :meth:`result` joins the thread, then returns the
+    function's value or re-raises its exception: once it returns, no thread of ours is left running
+    (the engine forks filter workers later; forking while a thread runs is best avoided)."""
 
-    def run() -> None:
+    def __init__(self, fn: Callable[[], Any], name: str = "wekf-wminet") -> None:
+        self._value: Any = None
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, args=(fn,), name=name, daemon=True)
+        self._thread.start()
+
+    def _run(self, fn: Callable[[], Any]) -> None:
         try:
-            fut.set_result(job())
-        except BaseException as exc:  # delivered to whoever waits on the future
-            fut.set_exception(exc)
+            self._value = fn()
+        except BaseException as exc:  # delivered to whoever asks for the result
+            self._error = exc
 
-    threading.Thread(target=run, name=name, daemon=True).start()
-    return fut
+    def done(self) -> bool:
+        return not self._thread.is_alive()
+
+    def result(self) -> Any:
+        self._thread.join()
+        if self._error is not None:
+            raise self._error
+        return self._value
 
 
 def default_imu(recording: Recording, wminet_ids: tuple[str, ...] | None = None) -> str:
@@ -208,9 +220,9 @@ def run_specs(names: list[str], imu_id: str, *, gnss_r_scale: float = 1.0, wmine
 class Session:
     """A loaded recording, its run presets, the WMINet source, and how to build an engine.
 
-    ``fixes`` may be given as a :class:`concurrent.futures.Future` (WMINet still running in the
-    background): reading :attr:`fixes` waits for it once and re-raises its error, if any. Runs that do
-    not use WMINet never wait (:meth:`make_tracker`).
+    ``fixes`` may be given as a :class:`BackgroundJob` or :class:`concurrent.futures.Future` (WMINet
+    still running in the background): reading :attr:`fixes` waits for it once and re-raises its error,
+    if any. Runs that do not use WMINet never wait (:meth:`make_tracker`).
     """
 
     def __init__(self, recording: Recording, specs: tuple[RunSpec, ...], fixes: Any | None,
@@ -223,14 +235,14 @@ class Session:
     @property
     def fixes(self) -> Any | None:
         """The WMINet ``DisplacementFixes`` (or ``None``), waiting for background inference."""
-        if isinstance(self._fixes, Future):
+        if isinstance(self._fixes, (BackgroundJob, Future)):
             self._fixes = self._fixes.result()
         return self._fixes
 
     @property
     def fixes_ready(self) -> bool:
         """Whether :attr:`fixes` can be read without waiting."""
-        return not isinstance(self._fixes, Future) or self._fixes.done()
+        return not isinstance(self._fixes, (BackgroundJob, Future)) or self._fixes.done()
 
     def make_tracker(self, spec: RunSpec) -> Any:
         from filters.tracker import Tracker
@@ -287,7 +299,7 @@ def build_session(args: argparse.Namespace, layout: LayoutConfig | None = None,
     fixes: Any | None = None
     if need_wm:
         job = _wminet_job(rec, source, imu_id)
-        fixes = start_in_background(job) if background else job()
+        fixes = BackgroundJob(job) if background else job()
     extra: dict[str, Any] = {}
     if getattr(args, "heading", None):
         extra["heading"] = args.heading

@@ -148,6 +148,7 @@ def test_background_inference_gives_the_same_fixes(replayed):
     ref = wminet_fixes(rec, ck, fg.specs[0].config.imu_id)
     a, b = bg.fixes, fg.fixes
     assert bg.fixes_ready and len(a.t_start) > 50
+    assert not any(t.name == "wekf-wminet" for t in __import__("threading").enumerate())  # joined
     for fx in (a, b):
         for f in ("t_start", "t_end", "d", "t_frame"):
             np.testing.assert_array_equal(getattr(fx, f), getattr(ref, f))
@@ -169,6 +170,24 @@ def test_session_waits_for_fixes_only_in_wminet_runs(replayed):
     assert s.fixes_ready
     with pytest.raises(RuntimeError, match="inference failed"):
         s.make_tracker(specs[1])  # wekf: waits, and the background error reaches the caller
+
+
+def test_background_job_returns_or_reraises_after_joining():
+    import threading
+
+    from app.sources import BackgroundJob
+
+    go = threading.Event()
+    job = BackgroundJob(lambda: go.wait(5) and 42)
+    assert not job.done()
+    go.set()
+    assert job.result() == 42 and job.done()
+
+    def fail():
+        raise ValueError("bad window")
+
+    with pytest.raises(ValueError, match="bad window"):
+        BackgroundJob(fail).result()
 
 
 def test_replay_setup_does_not_import_torch(replayed):
