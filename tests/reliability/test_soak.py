@@ -29,7 +29,7 @@ def test_soak_engine_with_rerun_sink_memory_bounded_nothing_lost(tmp_path: Path)
     out = tmp_path / "soak.json"
     rrd = tmp_path / "soak.rrd"
     proc = subprocess.run([sys.executable, str(SCRIPT), "--duration", str(SOAK_S), "--json", str(out),
-                           "--rrd", str(rrd), "--sample-s", "0.25"],
+                           "--rrd", str(rrd), "--sample-s", "0.05"],
                           capture_output=True, text=True, timeout=900)
     assert out.exists(), proc.stderr[-3000:]
     res = json.loads(out.read_text())
