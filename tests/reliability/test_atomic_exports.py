@@ -108,9 +108,14 @@ def test_sigkill_mid_export_leaves_previous_or_no_file(kind: str, tmp_path: Path
                 mid_write += 1
             if target.exists():
                 k = _check(kind, target, base)  # loads completely and equals version k exactly
-                # the newest completed version, or the one being written when the rename had happened
+                # the newest completed version, or the one being written when the rename had happened;
+                # in a round that completed nothing, also the file the previous check found (it may be a
+                # version renamed in place just before that round's kill, whose "wrote" never came)
                 newest = max(completed) if completed else None
-                assert k == newest or (begun and k == begun[-1]), (k, newest, begun)
+                allowed = {newest} | ({begun[-1]} if begun else set())
+                if not wrote and found:
+                    allowed.add(found[-1])
+                assert k in allowed, (k, allowed, seen)
                 found.append(k)
             else:
                 assert not completed, f"{target.name} vanished after versions {sorted(completed)}"
