@@ -28,7 +28,10 @@ What it does, as a user would:
    a null window with a change counts as a false change (an ordinary redraw of the region, another
    event, or an earlier toggle arriving late in a lagging viewer), and the watch is repeated: a click is
    made only after a whole quiet window (at most ``QUIET_TRIES`` tries, else the toggle is skipped and
-   counted). The rate says how often something else would be mistaken for the toggle.
+   counted). The rate says how often something else would be mistaken for the toggle. When the viewer
+   lags by more than the window, a change seen after a click can be an *earlier* click's row arriving
+   late: pixels cannot tell which; the script then prints a caveat (look at the row's time stamp in
+   the figures).
 5. Click -> applied: a thread polls the engine's published status every ~1 ms.
 
 Prints median / p95 / max / n of click -> applied and click -> visible, the frame interval, the null
@@ -401,6 +404,10 @@ def main() -> int:
     print(f"null control: {null_changes} of {null_windows} windows of {args.window:.0f} s without a click "
           f"had a change in the events region (an ordinary redraw, or an earlier toggle arriving late); "
           f"toggles skipped for want of a quiet window: {skipped}")
+    if to_visible and (not_visible or null_changes):
+        print("CAVEAT: some clicks were not visible within the window, so the viewer lags: a change seen "
+              "after a click may be an earlier click's row arriving late (pixels cannot tell which); the "
+              "'visible' figures above are then not a latency of that click (see the figures / events rows)")
     if args.figures and pair is not None:
         for note in save_figures(pair[0], pair[1], clip):
             print(f"figure: {note}")
