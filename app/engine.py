@@ -65,6 +65,9 @@ class EngineConfig:
     snapshot_every_s: float = 5.0  # recording seconds between filter snapshots (seek cost bound)
     tick_s: float = 0.04  # live mode: wall-clock seconds between steps
     max_step_wall_s: float = 0.08  # live mode: aim to keep one step's compute under this
+    # live mode: wall-clock seconds between sends of the new results to the viewer (commands and their
+    # events are sent at once): few larger sends let a software-rendered web viewer keep up with x1
+    live_log_s: float = 0.25
     bulk_step_s: float = 30.0  # headless: recording seconds per advance/log slice
     # headless run_to_end: processes filtering the runs in parallel (0: one per CPU core, at most one per
     # run; 1: every run in the engine thread). See ReplayEngine.run_to_end.
@@ -72,7 +75,7 @@ class EngineConfig:
     layout: LayoutConfig = field(default_factory=LayoutConfig)
 
     def __post_init__(self) -> None:
-        for name in ("snapshot_every_s", "tick_s", "max_step_wall_s", "bulk_step_s"):
+        for name in ("snapshot_every_s", "tick_s", "max_step_wall_s", "bulk_step_s", "live_log_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"EngineConfig.{name} must be positive")
         if not (isinstance(self.workers, int) and self.workers >= 0):
@@ -314,15 +317,17 @@ class ReplayEngine:
             out.append((t, t >= next_snap - 1e-12))
         return out
 
-    def _advance(self, t_target: float) -> None:
+    def _advance(self, t_target: float, log: bool = True) -> None:
         """Advance every run to ``t_target`` (clamped to the recording), taking snapshots on the way
-        (not for runs that a parallel :meth:`run_to_end` has already filtered to the end)."""
+        (not for runs that a parallel :meth:`run_to_end` has already filtered to the end). ``log``:
+        collect and log after every stop (snapshots need the logging cursors up to date)."""
         t_target = min(t_target, self.t_end)
         for t1, snap in self._steps(self.t, t_target):
             for run in self._runs.values():
                 run.tracker.advance_to(t1)
             self.t = t1
-            self._collect_and_log()
+            if log or snap:
+                self._collect_and_log()
             if snap and not self._prefiltered:
                 self._take_snapshot()
 
@@ -561,6 +566,9 @@ class ReplayEngine:
                     proc.start()
                     send.close()
                     wave.append((name, proc, recv))
+                if i == 0 and self.logger is not None:
+                    # meanwhile, log the recording's own streams (IMU signals, truth, GNSS) in full
+                    self.logger.log_recording(self.t_end)
                 for name, proc, recv in wave:
                     try:
                         payload = recv.recv_bytes()
@@ -596,7 +604,7 @@ class ReplayEngine:
 
     def _loop(self) -> None:
         rate = 50.0  # recording seconds per wall second the filter manages (adapted)
-        last = time.perf_counter()
+        last = last_log = time.perf_counter()
         running = True
         while running:
             try:
@@ -622,7 +630,7 @@ class ReplayEngine:
                 self._collect_and_log()  # make toggles / events visible right away
                 self._flush()
                 self._publish()
-                now = time.perf_counter()
+                now = last_log = time.perf_counter()
                 for cmd in cmds:
                     self.command_latency.append((cmd.kind, cmd.name, now - cmd.t_submit))
             now = time.perf_counter()
@@ -632,13 +640,16 @@ class ReplayEngine:
                 want = budget if math.isinf(self._speed) else min(self._speed * dt_wall, budget)
                 t0, w0 = self.t, time.perf_counter()
                 try:
-                    self._advance(self.t + max(want, 1e-3))
+                    self._advance(self.t + max(want, 1e-3), log=False)  # logged below, in batches
                 except Exception:
                     log.exception("engine step failed; pausing")
                     self._playing = False
                 w = time.perf_counter() - w0
                 if w > 1e-4 and self.t > t0:
                     rate = 0.7 * rate + 0.3 * (self.t - t0) / w
+                if time.perf_counter() - last_log >= self.config.live_log_s or self.t >= self.t_end:
+                    self._collect_and_log()
+                    last_log = time.perf_counter()
                 self._flush()
                 self.step_log.append((time.perf_counter(), self.t))
                 if self.t >= self.t_end:

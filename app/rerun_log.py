@@ -593,8 +593,14 @@ def scene_bounds(recording: Recording) -> tuple[np.ndarray, float]:
     return 0.5 * (lo + hi), float(max(0.5 * np.max(hi - lo), 5.0))
 
 
-def blueprint(recording: Recording, runs: tuple[str, ...]) -> Any:
-    """The default layout: top-down view (and map, as a tab) left; errors, NIS, IMU tabs, events right."""
+def blueprint(recording: Recording, runs: tuple[str, ...], live: bool = False,
+              live_window_s: float = 20.0) -> Any:
+    """The default layout: top-down view (and map, as a tab) left; errors, NIS, IMU tabs, events right.
+
+    ``live`` (``wekf serve``): the time panel follows the newest data (a viewer opened mid-session
+    would otherwise play from the start), and the IMU plots scroll over the last ``live_window_s``
+    seconds (drawing every 120 Hz sample since the start is what slows a software-rendered viewer).
+    """
     import rerun.blueprint as rrb
 
     center, half = scene_bounds(recording)
@@ -621,10 +627,15 @@ def blueprint(recording: Recording, runs: tuple[str, ...]) -> Any:
         map_over: dict[str, Any] = {f"/{p}": [up_to_cursor] for p in (MAP_GT, MAP_GNSS)}
         map_over.update({f"/{map_run(r)}": [up_to_cursor] for r in runs})
         left.append(rrb.MapView(origin=MAP, name="map (no tiles offline)", overrides=map_over))
+    imu_range: dict[str, Any] = {}
+    if live:
+        imu_range["time_ranges"] = rrb.VisibleTimeRanges(
+            timeline=TIMELINE, start=rrb.TimeRangeBoundary.cursor_relative(seconds=-live_window_s),
+            end=rrb.TimeRangeBoundary.cursor_relative())
     imu_views = [
         rrb.Vertical(
-            rrb.TimeSeriesView(origin=f"imu/{i}/acc", name=f"{i} specific force"),
-            rrb.TimeSeriesView(origin=f"imu/{i}/gyro", name=f"{i} angular rate"),
+            rrb.TimeSeriesView(origin=f"imu/{i}/acc", name=f"{i} specific force", **imu_range),
+            rrb.TimeSeriesView(origin=f"imu/{i}/gyro", name=f"{i} angular rate", **imu_range),
             name=f"IMU {i}",
         )
         for i in recording.imus
@@ -645,6 +656,6 @@ def blueprint(recording: Recording, runs: tuple[str, ...]) -> Any:
         rrb.Horizontal(left_view, right, column_shares=[3, 2]),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
-        rrb.TimePanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed", **({"play_state": "following"} if live else {})),
         collapse_panels=False,
     )

@@ -181,7 +181,7 @@ class LiveServer:
         rec_ = self.session.recording
         runs = tuple(s.name for s in self.session.specs)
         rec = rr.RecordingStream("wekf", recording_id=f"wekf-{rec_.name}-{os.getpid()}-{generation}")
-        bp = blueprint(rec_, runs)
+        bp = blueprint(rec_, runs, live=True)
         rec.connect_grpc(self.grpc_url, default_blueprint=bp)
         rec.send_blueprint(bp)
         if self._streams:  # an older generation: flush and close it

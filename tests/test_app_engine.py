@@ -222,3 +222,34 @@ def test_replay_outages_are_merged_so_the_replay_never_seeks_back():
     assert parse_outages(["1:2", "3:4"]) == [(1.0, 2.0), (3.0, 4.0)]
     with pytest.raises(SystemExit, match="START < END"):
         parse_outages(["5:5"])
+
+
+def test_live_results_are_sent_in_batches_but_toggles_at_once(session):
+    from app.engine import EngineConfig
+
+    eng = session.engine(config=EngineConfig(live_log_s=0.25))
+    calls: list[float] = []
+    orig = eng._collect_and_log
+
+    def counted() -> None:
+        calls.append(time.perf_counter())
+        orig()
+
+    eng._collect_and_log = counted
+    eng.start(playing=True)  # x1
+    try:
+        time.sleep(1.5)
+        n_before = len(calls)
+        t0 = time.perf_counter()
+        eng.set_switch("wekf", "wminet", False)
+        assert eng.barrier()
+        toggled = eng.status.t
+        time.sleep(0.3)
+    finally:
+        eng.stop()
+    # ~1.5 s / 0.25 s sends (+ the odd snapshot stop) instead of one per 40 ms tick (~37)
+    assert 3 <= n_before <= 12, n_before
+    # the toggle was collected and logged right away, not at the next batch
+    assert any(t0 <= c <= t0 + 0.2 for c in calls)
+    texts = [t for _, t, _ in eng.results()["wekf"].events]
+    assert any("wminet: True -> False" in t for t in texts) and toggled > 0

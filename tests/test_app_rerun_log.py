@@ -211,3 +211,22 @@ def test_deferred_file_equals_immediate_file(tmp_path):
         a, b = joined
         keep = np.concatenate([[True], np.any(np.diff(b, axis=0) != 0, axis=1)])  # drop extra joints
         assert np.array_equal(a, b[keep]), ent
+
+
+def test_live_blueprint_follows_and_scrolls_the_imu_plots():
+    from recordings.default import default_recording
+
+    rec = default_recording()
+
+    def imu_views(bp):
+        tabs = bp.root_container.contents[1].contents[2]  # right column: errors, NIS, IMU tabs, events
+        return [v for tab in tabs.contents for v in tab.contents]
+
+    live = L.blueprint(rec, ("ekf", "wekf"), live=True)
+    assert str(live.time_panel.play_state).lower().endswith("following")
+    views = imu_views(live)
+    assert len(views) == 2 * len(rec.imus)
+    assert all("VisibleTimeRanges" in (v.properties or {}) for v in views)
+    file_bp = L.blueprint(rec, ("ekf", "wekf"))
+    assert file_bp.time_panel.play_state is None
+    assert not any((v.properties or {}) for v in imu_views(file_bp))
