@@ -59,6 +59,7 @@ from recordings.conventions import (
 from recordings.model import Recording
 
 log = logging.getLogger(__name__)
+_ZERO3 = np.zeros(3)  # the tracked point itself (no vehicle-frame offset); never written
 
 HeadingSource = Literal["truth", "given", "gnss"]
 WminetMode = Literal["absolute", "relative"]
@@ -834,10 +835,16 @@ class Tracker:
         """Remember the wheel centre (and yaw) at a window start; clone it in relative mode."""
         assert self.ekf is not None
         x = self.ekf.x
-        p_xy, H = wheel_centre_xy(x, self.geom)
+        geom = self.geom
+        if geom.role == "wheel":  # centre, its Jacobian and C_nv in one compiled call
+            p_c, H_c, C_nv = point_position_wheel(x.p_n, x.q_nb, geom.lever_b, geom.axle_b, _ZERO3)
+            p_xy, H = p_c[:2], H_c[:2]
+        else:
+            p_xy, H = wheel_centre_xy(x, geom)
+            C_nv = vehicle_dcm(dcm1(x.q_nb), geom)
         dt = t - self.ekf.t
         p_xy = p_xy + x.v_n[:2] * dt
-        yaw = float(np.arctan2(*(vehicle_dcm(dcm1(x.q_nb), self.geom)[[1, 0], 0])))
+        yaw = math.atan2(C_nv[1, 0], C_nv[0, 0])
         self._marks[i] = (p_xy, yaw)
         fx = self.fixes
         assert fx is not None
@@ -883,13 +890,15 @@ class Tracker:
             elif yaw is None:  # frame "n": the paper's plain position update
                 m = wminet_position(x, self.geom, mark[0] + d_n, R)
                 m.h = m.h + x.v_n[:2] * dt
-                m.H[:, 3:5] += -dt * np.eye(2)
+                m.H[0, 3] -= dt
+                m.H[1, 4] -= dt
                 self._update(t, m)
             else:  # frame "v": the fix depends on the heading, so H carries the attitude term
                 dyaw = vehicle_yaw(x.q_nb, self.geom) - yaw
                 m = wminet_position_vehicle(x, self.geom, mark[0], d, dyaw, R)
                 m.h = m.h + x.v_n[:2] * dt
-                m.H[:, 3:5] += -dt * np.eye(2)
+                m.H[0, 3] -= dt
+                m.H[1, 4] -= dt
                 self._update(t, m)
         finally:
             if has_clone:
