@@ -272,12 +272,9 @@ def vehicle_dcm_wheel(C_nb: np.ndarray, axle_b: np.ndarray) -> np.ndarray:
 
 
 @numba.njit(**_NB)
-def d_vehicle_times_wheel(C_nb: np.ndarray, axle_b: np.ndarray, L_v: np.ndarray) -> np.ndarray:
-    """Jacobian (3, 3) of ``C_nv L_v`` with respect to the attitude error psi (wheel IMU).
-
-    With ``a`` the axle in n, ``x(a)``, ``z(a)`` the vehicle axes: ``d(C_nv L)/da = L0 dx + L1 I + L2 dz``
-    with ``dx = (I - x x^T) [e_z x] (-1/|a_h|)`` and ``dz = -[a x] dx + [x x]``; ``da/dpsi = -[a x]``
-    enters as the final product with ``[a x]`` (sign folded into the row formula)."""
+def _axle_frame_derivs(C_nb: np.ndarray, axle_b: np.ndarray) -> tuple:
+    """The axle ``a`` in n and the non-zero entries of ``dx = d x_v / d a`` and ``dz = d z_v / d a``:
+    ``dx = (I - x x^T) [e_z x] (-1/|a_h|)`` (zero third row and column), ``dz = -[a x] dx + [x x]``."""
     ax = C_nb[0, 0] * axle_b[0] + C_nb[0, 1] * axle_b[1] + C_nb[0, 2] * axle_b[2]
     ay = C_nb[1, 0] * axle_b[0] + C_nb[1, 1] * axle_b[1] + C_nb[1, 2] * axle_b[2]
     az = C_nb[2, 0] * axle_b[0] + C_nb[2, 1] * axle_b[1] + C_nb[2, 2] * axle_b[2]
@@ -288,18 +285,49 @@ def d_vehicle_times_wheel(C_nb: np.ndarray, axle_b: np.ndarray, L_v: np.ndarray)
     dz00, dz01, dz02 = az * dx10, az * dx11, x1
     dz10, dz11, dz12 = -az * dx00, -az * dx01, -x0
     dz20, dz21 = ay * dx00 - ax * dx10 - x1, ay * dx01 - ax * dx11 + x0
-    l0, l1, l2 = L_v[0], L_v[1], L_v[2]
-    D = np.empty((3, 3))
-    D[0, 0], D[0, 1], D[0, 2] = l0 * dx00 + l1 + l2 * dz00, l0 * dx01 + l2 * dz01, l2 * dz02
-    D[1, 0], D[1, 1], D[1, 2] = l0 * dx10 + l2 * dz10, l0 * dx11 + l1 + l2 * dz11, l2 * dz12
-    D[2, 0], D[2, 1], D[2, 2] = l2 * dz20, l2 * dz21, l1
+    return (ax, ay, az, dx00, dx01, dx10, dx11, dz00, dz01, dz02, dz10, dz11, dz12, dz20, dz21)
+
+
+@numba.njit(**_NB)
+def _times_axle_skew(D: np.ndarray, ax: float, ay: float, az: float) -> np.ndarray:
+    """``D [a x]`` for a (3, 3) ``D``: the chain rule through ``da / dpsi = -[a x]`` (sign folded in)."""
     out = np.empty((3, 3))
-    for i in range(3):  # D @ [a x]
+    for i in range(3):
         r0, r1, r2 = D[i, 0], D[i, 1], D[i, 2]
         out[i, 0] = r1 * az - r2 * ay
         out[i, 1] = r2 * ax - r0 * az
         out[i, 2] = r0 * ay - r1 * ax
     return out
+
+
+@numba.njit(**_NB)
+def d_vehicle_times_wheel(C_nb: np.ndarray, axle_b: np.ndarray, L_v: np.ndarray) -> np.ndarray:
+    """Jacobian (3, 3) of ``C_nv L_v`` with respect to the attitude error psi (wheel IMU):
+    ``(L0 dx + L1 I + L2 dz) [a x]``."""
+    ax, ay, az, dx00, dx01, dx10, dx11, dz00, dz01, dz02, dz10, dz11, dz12, dz20, dz21 = \
+        _axle_frame_derivs(C_nb, axle_b)
+    l0, l1, l2 = L_v[0], L_v[1], L_v[2]
+    D = np.empty((3, 3))
+    D[0, 0], D[0, 1], D[0, 2] = l0 * dx00 + l1 + l2 * dz00, l0 * dx01 + l2 * dz01, l2 * dz02
+    D[1, 0], D[1, 1], D[1, 2] = l0 * dx10 + l2 * dz10, l0 * dx11 + l1 + l2 * dz11, l2 * dz12
+    D[2, 0], D[2, 1], D[2, 2] = l2 * dz20, l2 * dz21, l1
+    return _times_axle_skew(D, ax, ay, az)
+
+
+@numba.njit(**_NB)
+def d_vehicle_transpose_times_wheel(C_nb: np.ndarray, axle_b: np.ndarray, w_n: np.ndarray) -> np.ndarray:
+    """Jacobian (3, 3) of ``C_nv^T w_n`` (``w_n`` held fixed) with respect to psi (wheel IMU):
+    ``[w^T dx; w^T; w^T dz] [a x]``."""
+    ax, ay, az, dx00, dx01, dx10, dx11, dz00, dz01, dz02, dz10, dz11, dz12, dz20, dz21 = \
+        _axle_frame_derivs(C_nb, axle_b)
+    w0, w1, w2 = w_n[0], w_n[1], w_n[2]
+    D = np.empty((3, 3))
+    D[0, 0], D[0, 1], D[0, 2] = w0 * dx00 + w1 * dx10, w0 * dx01 + w1 * dx11, 0.0
+    D[1, 0], D[1, 1], D[1, 2] = w0, w1, w2
+    D[2, 0] = w0 * dz00 + w1 * dz10 + w2 * dz20
+    D[2, 1] = w0 * dz01 + w1 * dz11 + w2 * dz21
+    D[2, 2] = w0 * dz02 + w1 * dz12
+    return _times_axle_skew(D, ax, ay, az)
 
 
 @numba.njit(**_NB)

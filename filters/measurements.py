@@ -25,7 +25,12 @@ from typing import Literal
 
 import numpy as np
 
-from filters.kernels import d_vehicle_times_wheel, point_position_wheel, vehicle_dcm_wheel
+from filters.kernels import (
+    d_vehicle_times_wheel,
+    d_vehicle_transpose_times_wheel,
+    point_position_wheel,
+    vehicle_dcm_wheel,
+)
 from filters.small import cross1, dcm1, skew1
 from filters.state import BG, N_ERR, PHI, NominalState, P, V
 from recordings.model import Platform
@@ -113,20 +118,7 @@ def d_vehicle_transpose_times(C_nb: np.ndarray, geom: ImuGeometry, w_n: np.ndarr
     """Jacobian (3, 3) of ``C_nv^T w_n`` (w_n held fixed) with respect to psi."""
     if geom.role == "chassis":
         return -(C_nb @ geom.C_bv).T @ skew1(w_n)
-    # plain float arithmetic, as in d_vehicle_times: D = [w^T dx; w^T; w^T dz], result D [a x]
-    ax, ay, az = (C_nb @ geom.axle_b).tolist()
-    inv = 1.0 / math.hypot(ay, ax)
-    x0, x1 = ay * inv, -ax * inv
-    dx00, dx01 = x0 * x1 * inv, (1.0 - x0 * x0) * inv
-    dx10, dx11 = -(1.0 - x1 * x1) * inv, -x1 * x0 * inv
-    dz00, dz01, dz02 = az * dx10, az * dx11, x1
-    dz10, dz11, dz12 = -az * dx00, -az * dx01, -x0
-    dz20, dz21 = ay * dx00 - ax * dx10 - x1, ay * dx01 - ax * dx11 + x0
-    w0, w1, w2 = np.asarray(w_n, dtype=float).tolist()
-    D = ((w0 * dx00 + w1 * dx10, w0 * dx01 + w1 * dx11, 0.0),
-         (w0, w1, w2),
-         (w0 * dz00 + w1 * dz10 + w2 * dz20, w0 * dz01 + w1 * dz11 + w2 * dz21, w0 * dz02 + w1 * dz12))
-    return np.array([[r1 * az - r2 * ay, r2 * ax - r0 * az, r0 * ay - r1 * ax] for r0, r1, r2 in D])
+    return d_vehicle_transpose_times_wheel(C_nb, geom.axle_b, np.asarray(w_n, dtype=float))
 
 
 def vehicle_yaw(q_nb: np.ndarray, geom: ImuGeometry) -> float:
