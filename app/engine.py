@@ -24,6 +24,7 @@ from __future__ import annotations
 import logging
 import math
 import multiprocessing as mp
+import multiprocessing.connection as mp_connection
 import os
 import pickle
 import queue
@@ -544,50 +545,56 @@ class ReplayEngine:
 
     def _prefilter(self) -> None:
         """Filter every run to the end of the recording in forked worker processes (at most
-        :meth:`_n_workers` at a time), then adopt the finished Trackers.
+        :meth:`_n_workers` at a time; the next run starts as soon as one finishes), then adopt the
+        finished Trackers.
 
         A worker inherits the engine by ``fork`` (nothing is pickled on the way in), advances its
         Tracker through the same stop times as :meth:`_advance` and sends it back pickled, without the
         recording. A worker that fails raises here with its traceback; one that dies (killed) raises
-        :class:`RuntimeError` naming the run. Workers never log: the parent owns every sink.
+        :class:`RuntimeError` naming the run. Workers never log: the parent owns every sink, and logs the
+        recording's own streams while they run.
         """
         ctx = mp.get_context("fork")
         steps = [t for t, _ in self._steps(self.t, self.t_end)]
-        names = list(self._runs)
+        pending = list(self._runs)
         n_par = self._n_workers()
+        active: dict[Any, tuple[str, Any]] = {}  # receiving pipe end -> (run, process)
         done: dict[str, Any] = {}
-        for i in range(0, len(names), n_par):
-            wave = []
-            try:
-                for name in names[i : i + n_par]:
+        logged = False
+        try:
+            while pending or active:
+                while pending and len(active) < n_par:
+                    name = pending.pop(0)
                     recv, send = ctx.Pipe(duplex=False)
                     proc = ctx.Process(target=_filter_worker, args=(send, self._runs[name].tracker, steps),
                                        name=f"wekf-filter-{name}", daemon=True)
                     proc.start()
                     send.close()
-                    wave.append((name, proc, recv))
-                if i == 0 and self.logger is not None:
-                    # meanwhile, log the recording's own streams (IMU signals, truth, GNSS) in full
-                    self.logger.log_recording(self.t_end)
-                for name, proc, recv in wave:
+                    active[recv] = (name, proc)
+                if not logged and self.logger is not None:
+                    self.logger.log_recording(self.t_end)  # IMU signals, truth, GNSS, meanwhile
+                    logged = True
+                for recv in mp_connection.wait(list(active)):
+                    name, proc = active.pop(recv)
                     try:
                         payload = recv.recv_bytes()
                     except EOFError:
                         proc.join()
                         raise RuntimeError(f"filter worker for run {name!r} died (exit code "
                                            f"{proc.exitcode})") from None
+                    finally:
+                        recv.close()
+                    proc.join(timeout=5.0)
                     status, body = pickle.loads(payload)
                     if status != "ok":
                         raise RuntimeError(f"filter worker for run {name!r} failed:\n{body}")
                     done[name] = body
-            finally:
-                for _, proc, recv in wave:
-                    recv.close()
-                    if proc.is_alive():
-                        proc.join(timeout=1.0)
-                    if proc.is_alive():
-                        proc.kill()
-                        proc.join()
+        finally:
+            for recv, (_, proc) in active.items():  # after an error: stop the others
+                recv.close()
+                if proc.is_alive():
+                    proc.kill()
+                proc.join()
         for name, trk in done.items():
             trk.reattach(self.recording)  # pickled without it (Tracker.__getstate__)
             self._runs[name].tracker = trk

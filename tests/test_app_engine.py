@@ -196,6 +196,25 @@ def test_parallel_headless_run_equals_serial_and_can_seek_back(session):
         assert sa["t"].size and np.array_equal(sa["t"], pa["t"]) and np.array_equal(sa["p_n"], pa["p_n"])
 
 
+def test_parallel_pool_with_more_runs_than_workers_equals_serial():
+    from test_app_fixtures import oracle_session
+
+    from app.engine import EngineConfig
+
+    three = oracle_session(short_default(DURATION), runs=("ekf", "wekf", "wekf-rel"))
+    serial = three.engine(config=EngineConfig(workers=1))
+    serial.run_to_end()
+    par = three.engine(config=EngineConfig(workers=2))  # 3 runs on 2 workers: the third waits for one
+    par.run_to_end()
+    assert par._prefiltered
+    a, b = _results(serial), _results(par)
+    assert set(a) == {"ekf", "wekf", "wekf-rel"}
+    for name in a:
+        for k in a[name][0]:
+            assert np.array_equal(a[name][0][k], b[name][0][k]), (name, k)
+        assert a[name][1] == b[name][1] and a[name][2] == b[name][2]
+
+
 def test_parallel_worker_failure_and_death_are_reported(session):
     import os
 
