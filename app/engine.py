@@ -556,6 +556,11 @@ class ReplayEngine:
         """
         ctx = mp.get_context("fork")
         steps = [t for t, _ in self._steps(self.t, self.t_end)]
+        # the first stop here, in the parent (same stop, same results): on a fresh machine this compiles
+        # the filter's kernels once, before the fork, instead of once per worker
+        for run in self._runs.values():
+            run.tracker.advance_to(steps[0])
+        steps = steps[1:]
         pending = list(self._runs)
         n_par = self._n_workers()
         active: dict[Any, tuple[str, Any]] = {}  # receiving pipe end -> (run, process)

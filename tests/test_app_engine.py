@@ -220,16 +220,18 @@ def test_parallel_worker_failure_and_death_are_reported(session):
 
     from app.engine import EngineConfig
 
+    parent = os.getpid()
     eng = session.engine(config=EngineConfig(workers=2))
 
     def boom(t: float) -> None:
-        raise ValueError("boom in the filter")
+        if os.getpid() != parent:  # only in the forked worker (the parent does the first stop itself)
+            raise ValueError("boom in the filter")
 
     eng._runs["wekf"].tracker.advance_to = boom  # the forked worker inherits it
     with pytest.raises(RuntimeError, match=r"(?s)run 'wekf' failed:.*ValueError: boom in the filter"):
         eng.run_to_end()
     eng = session.engine(config=EngineConfig(workers=2))
-    eng._runs["ekf"].tracker.advance_to = lambda t: os._exit(3)
+    eng._runs["ekf"].tracker.advance_to = lambda t: os._exit(3) if os.getpid() != parent else None
     with pytest.raises(RuntimeError, match=r"run 'ekf' died \(exit code 3\)"):
         eng.run_to_end()
 
