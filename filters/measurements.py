@@ -97,7 +97,10 @@ def vehicle_dcm(C_nb: np.ndarray, geom: ImuGeometry) -> np.ndarray:
 
 
 def _axle_derivs(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """x(a), z(a) of the vehicle frame and their derivatives d x / d a, d z / d a."""
+    """x(a), z(a) of the vehicle frame and their derivatives d x / d a, d z / d a, as matrices.
+
+    The readable reference of the compiled entry-wise form (``filters.kernels._axle_frame_derivs``) that
+    the Jacobians use; the tests compare the two."""
     ax, ay, _ = a.tolist()
     nu = math.hypot(ay, ax)
     x = np.array([ay / nu, -ax / nu, 0.0])
