@@ -66,9 +66,11 @@ class EngineConfig:
     snapshot_every_s: float = 5.0  # recording seconds between filter snapshots (seek cost bound)
     tick_s: float = 0.04  # live mode: wall-clock seconds between steps
     max_step_wall_s: float = 0.08  # live mode: aim to keep one step's compute under this
-    # live mode: wall-clock seconds between sends of the new results to the viewer (commands and their
-    # events are sent at once): few larger sends let a software-rendered web viewer keep up with x1
-    live_log_s: float = 0.25
+    # live mode: wall-clock seconds between sends of the new results to the viewer (the events of a
+    # command are sent at once, ahead of the held data). Every send is one message per entity (~25 for
+    # two runs) and the viewer ingests messages for only ~10 ms per frame it draws (see RerunLogger's
+    # hold): at 0.25 s a software-rendered web viewer (~1 frame/s) fell behind without bound
+    live_log_s: float = 1.0
     bulk_step_s: float = 30.0  # headless: recording seconds per advance/log slice
     # headless run_to_end: processes filtering the runs in parallel (0: one per CPU core, at most one per
     # run; 1: every run in the engine thread). See ReplayEngine.run_to_end.
@@ -271,6 +273,7 @@ class ReplayEngine:
         self.command_latency: list[tuple[str, str | None, float]] = []
         self.t_start = recording.t_start
         self.t_end = recording.t_end
+        self._live = False  # set by start(): loggers hold data rows between the live sends
         self._reset()
         self._status = self._make_status()
 
@@ -300,7 +303,8 @@ class ReplayEngine:
     def _new_generation(self) -> None:
         self._generation += 1
         self.rec = self._rerun_factory(self._generation) if self._rerun_factory else None
-        self.logger = (RerunLogger(self.rec, self.recording, tuple(self._runs), self.config.layout)
+        self.logger = (RerunLogger(self.rec, self.recording, tuple(self._runs), self.config.layout,
+                                   hold=self._live)
                        if self.rec is not None else None)
         if self.logger is not None:
             self.logger.log_static()
@@ -611,6 +615,9 @@ class ReplayEngine:
         if self._thread is not None:
             raise RuntimeError("engine already started")
         self._playing = playing
+        self._live = True
+        if self.logger is not None:
+            self.logger.hold = True
         self._thread = threading.Thread(target=self._loop, name="wekf-engine", daemon=True)
         self._thread.start()
 
@@ -630,6 +637,7 @@ class ReplayEngine:
             except queue.Empty:
                 cmds = []
             changed = False
+            gen = self._generation
             for i, cmd in enumerate(cmds):
                 if cmd.kind == "seek" and i + 1 < len(cmds) and cmds[i + 1].kind == "seek":
                     continue  # a dragged time slider: only the newest of consecutive seeks matters
@@ -639,10 +647,15 @@ class ReplayEngine:
                     log.exception("command %s failed", cmd.kind)
                 changed = True
             if changed:
-                self._collect_and_log()  # make toggles / events visible right away
+                self._collect_and_log()  # the commands' events go out at once, the data rows are held
+                sent = self._generation != gen or any(c.kind == "seek" for c in cmds)
+                if sent:
+                    self._send_held()  # a new generation or a jump: show its data now, too
                 self._flush()
                 self._publish()
-                now = last_log = time.perf_counter()
+                now = time.perf_counter()
+                if sent:
+                    last_log = now
                 for cmd in cmds:
                     self.command_latency.append((cmd.kind, cmd.name, now - cmd.t_submit))
             now = time.perf_counter()
@@ -661,6 +674,7 @@ class ReplayEngine:
                     rate = 0.7 * rate + 0.3 * (self.t - t0) / w
                 if time.perf_counter() - last_log >= self.config.live_log_s or self.t >= self.t_end:
                     self._collect_and_log()
+                    self._send_held()
                     last_log = time.perf_counter()
                 self._flush()
                 self.step_log.append((time.perf_counter(), self.t))
@@ -671,7 +685,13 @@ class ReplayEngine:
             self._publish()
             for cmd in cmds:
                 cmd.done.set()
+        self._send_held()
         self._flush()
+
+    def _send_held(self) -> None:
+        """Live mode: send the data rows the logger holds (one message per entity)."""
+        if self.logger is not None:
+            self.logger.flush()
 
     def _flush(self) -> None:
         if self.rec is not None:

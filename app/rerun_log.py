@@ -259,13 +259,21 @@ class RerunLogger:
     ``config.defer_batch_s`` of recording time and when the stream is flushed. Each ``send_columns``
     call has a fixed cost (~0.5 ms) that dominated the headless replay when the engine logged 5-second
     slices. The rows are the same either way, except that track pieces are no longer cut at slice
-    boundaries. On any other stream (live viewing) every call sends at once.
+    boundaries.
+
+    Holding (``hold``, live viewing): data rows are held the same way until the owner calls
+    :meth:`flush`, but events (:meth:`log_events`) are sent at once. Every send is one message per
+    entity, and the Rerun viewer ingests messages for only ~10 ms per frame it draws: a web viewer
+    under software rendering (~1 frame/s) falls behind without bound when it gets ~100 small messages a
+    second, and an event queued behind them shows up seconds late. On any other stream every call
+    sends at once.
     """
 
     rec: Any  # rerun.RecordingStream
     recording: Recording
     runs: tuple[str, ...]
     config: LayoutConfig = field(default_factory=LayoutConfig)
+    hold: bool = False  # live: hold data rows until flush(), send events at once (see above)
     _rec_t: float = field(default=-np.inf, init=False)  # recording streams sent up to here
     _cursors: dict[str, _Cursor] = field(default_factory=dict, init=False)
 
@@ -281,9 +289,14 @@ class RerunLogger:
         except ValueError:  # a recording without any samples
             self._drained_t = -np.inf
         hook = getattr(self.rec, "add_flush_hook", None)
-        self.deferred = callable(hook)
-        if self.deferred:
+        self._file_deferred = callable(hook)
+        if self._file_deferred:
             hook(self.flush)
+
+    @property
+    def deferred(self) -> bool:
+        """Whether data rows are held back until :meth:`flush` (a file stream's hook, or ``hold``)."""
+        return self._file_deferred or self.hold
 
     # -- helpers
     def _tcol(self, t: np.ndarray) -> Any:
@@ -564,7 +577,7 @@ class RerunLogger:
         if t.size == 0:
             return
         lv = list(level) if level is not None else ["INFO"] * len(text)
-        if self.deferred:
+        if self._file_deferred:
             self._pending.events.append((t, list(text), lv))
             self._hold(float(t.max()))
         else:

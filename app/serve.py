@@ -4,8 +4,8 @@ Two ways to host the Rerun side (both offline: the web viewer ships inside rerun
 
 - ``viewer="child"`` (default): the ``rerun`` binary runs as a child process in its own process group,
   ``rerun --serve-web --bind HOST``: gRPC proxy *and* web viewer bound to ``HOST`` (127.0.0.1 by
-  default). Shut down by signalling the whole process group (the ``rerun`` entry point is a wrapper that
-  starts the real binary as its own child).
+  default). Shut down by signalling the whole process group; on Linux the child also gets SIGTERM from
+  the kernel if this process dies without shutting down (SIGKILL, OOM killer: :func:`die_with_parent`).
 - ``viewer="inprocess"``: a :class:`rerun.GrpcServerSink` bound to ``HOST`` plus
   :func:`rerun.serve_web_viewer`. Caveat: rerun-sdk 0.41's ``serve_web_viewer`` binds 0.0.0.0 (all
   interfaces) and cannot be told otherwise.
@@ -19,6 +19,8 @@ streams and the viewer children.
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import importlib.util
 import logging
 import os
 import shutil
@@ -28,6 +30,7 @@ import subprocess
 import sys
 import time
 import urllib.parse
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -63,7 +66,21 @@ def wait_for_port(host: str, port: int, timeout: float) -> bool:
 
 
 def rerun_binary() -> str:
-    """The ``rerun`` entry point of this environment (next to the Python executable), else on PATH."""
+    """The Rerun viewer binary of this environment's rerun-sdk.
+
+    The ``rerun`` command is a Python wrapper that starts the real binary (``rerun_cli/rerun``, or
+    ``RERUN_CLI_PATH`` as the wrapper honours it) as its own child; the binary is started directly when
+    it can be found, so that :func:`die_with_parent` applies to the process that holds the ports.
+    Otherwise the ``rerun`` entry point next to the Python executable, else on PATH.
+    """
+    env = os.environ.get("RERUN_CLI_PATH")
+    if env and Path(env).is_file():
+        return env
+    spec = importlib.util.find_spec("rerun_cli")
+    if spec is not None and spec.origin:
+        real = Path(spec.origin).with_name("rerun")
+        if real.is_file() and os.access(real, os.X_OK):
+            return str(real)
     cand = Path(sys.executable).with_name("rerun")
     if cand.is_file():
         return str(cand)
@@ -71,6 +88,35 @@ def rerun_binary() -> str:
     if found is None:
         raise FileNotFoundError("the 'rerun' command of rerun-sdk was not found")
     return found
+
+
+def die_with_parent() -> Callable[[], None] | None:
+    """Linux: a ``preexec_fn`` that makes the child receive SIGTERM when this process dies.
+
+    Covers what ``atexit`` and signal handlers cannot: SIGKILL, the OOM killer, a crash of the
+    interpreter. Without it the viewer child (its own session, so a terminal's Ctrl-C does not reach
+    it) would outlive ``wekf serve`` and keep the ports. The kernel sends the signal when the *thread*
+    that started the child ends, so start children from a thread that outlives them (the main thread).
+    ``None`` where ``prctl`` is not available.
+    """
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+    parent = os.getpid()
+    sig = int(signal.SIGTERM)
+
+    def preexec() -> None:  # runs in the child between fork and exec: no imports, no locks
+        prctl(_PR_SET_PDEATHSIG, sig, 0, 0, 0)
+        if os.getppid() != parent:  # the parent died before prctl took effect
+            os._exit(1)
+
+    return preexec
+
+
+_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 
 
 def stop_process_group(proc: subprocess.Popen[Any], timeout: float = 5.0) -> None:
@@ -140,7 +186,8 @@ class LiveServer:
             cmd = [rerun_binary(), "--serve-web", "--bind", host, "--port", str(gport),
                    "--web-viewer-port", str(wport), "--server-memory-limit", cfg.memory_limit]
             proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                    stderr=subprocess.DEVNULL, start_new_session=True)
+                                    stderr=subprocess.DEVNULL, start_new_session=True,
+                                    preexec_fn=die_with_parent())
             self._children.append(proc)
             if not (wait_for_port(host, gport, 30.0) and wait_for_port(host, wport, 30.0)):
                 raise RuntimeError(f"rerun viewer child not listening on {host}:{gport}/{wport}")
@@ -172,7 +219,8 @@ class LiveServer:
                             self.grpc_url)
             else:
                 self._children.append(subprocess.Popen([rerun_binary(), "--connect", self.grpc_url],
-                                                       stdin=subprocess.DEVNULL, start_new_session=True))
+                                                       stdin=subprocess.DEVNULL, start_new_session=True,
+                                                       preexec_fn=die_with_parent()))
 
     def _stream_for(self, generation: int) -> Any:
         """A fresh recording for each engine generation, connected to the proxy."""

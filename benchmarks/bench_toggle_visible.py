@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import argparse
 import base64
+import dataclasses
 import io
 import logging
 import os
@@ -238,6 +239,11 @@ def main() -> int:
     ap.add_argument("--tick-s", type=float, default=None, help="diagnostic, not a `wekf serve` option: the "
                     "engine's live tick (EngineConfig.tick_s, default 0.04 s); a longer tick sends fewer, "
                     "larger chunks to the viewer (commands are still applied at once)")
+    ap.add_argument("--live-log-s", type=float, default=None, help="as `wekf serve --live-log-s`: seconds "
+                    "between the engine's batched sends to the viewer (default: EngineConfig's)")
+    ap.add_argument("--paused", action="store_true", help="diagnostic: pause the replay once the viewer has "
+                    "drawn (and give it 20 s to catch up), so it receives nothing but the toggles' events: "
+                    "the floor of the latency on this machine")
     ap.add_argument("--figures", action="store_true", help="write docs/figures/toggle_visible_*.png")
     ap.add_argument("--last-frame", type=Path, default=None, help="save the viewer's last frame (PNG) here")
     args = ap.parse_args()
@@ -276,7 +282,11 @@ def main() -> int:
     applied: list[tuple[float, bool]] = []  # (epoch s, new value) whenever the engine's switch flips
     stop = threading.Event()
 
-    ecfg = EngineConfig() if args.tick_s is None else EngineConfig(tick_s=args.tick_s)
+    ecfg = EngineConfig()
+    if args.tick_s is not None:
+        ecfg = dataclasses.replace(ecfg, tick_s=args.tick_s)
+    if args.live_log_s is not None:
+        ecfg = dataclasses.replace(ecfg, live_log_s=args.live_log_s)
     with LiveServer(session, cfg, engine_config=ecfg) as srv, sync_playwright() as pw:
         engine = srv.engine
         assert engine is not None
@@ -311,6 +321,9 @@ def main() -> int:
             return 2
         print(f"viewer drawn {time.time() - t_open:.1f} s after opening it "
               f"(engine at t={engine.status.t:.1f} s)")
+        if args.paused:
+            engine.pause()
+            pump(viewer, time.time() + 20.0)
         if not args.no_follow:
             viewer.mouse.click(53, height - 15)  # time panel: "follow" (the second icon)
         panel = browser.new_page(viewport={"width": 900, "height": 900})
@@ -391,7 +404,8 @@ def main() -> int:
         browser.close()
 
     print(f"\nviewer {width}x{height}, follow={'no' if args.no_follow else 'yes'}, IMU decimation "
-          f"{args.imu_decimation}, engine tick {ecfg.tick_s:g} s, load average "
+          f"{args.imu_decimation}, {'paused, ' if args.paused else ''}engine tick {ecfg.tick_s:g} s, "
+          f"live batches {ecfg.live_log_s:g} s, load average "
           f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     if len(dts):
         print(f"viewer frame interval (= poll period of the screencast): median "

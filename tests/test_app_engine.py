@@ -274,3 +274,65 @@ def test_live_results_are_sent_in_batches_but_toggles_at_once(session):
     assert any(t0 <= c <= t0 + 0.2 for c in calls)
     texts = [t for _, t, _ in eng.results()["wekf"].events]
     assert any("wminet: True -> False" in t for t in texts) and toggled > 0
+
+
+class _SentStream:
+    """A stand-in RecordingStream that records which entity each ``send_columns`` went to, and when."""
+
+    def __init__(self) -> None:
+        self.sent: list[tuple[float, str]] = []
+
+    def log(self, *a, **k) -> None:
+        pass
+
+    def send_columns(self, path, indexes, columns, strict=None) -> None:
+        self.sent.append((time.perf_counter(), path))
+
+    def flush(self, timeout_sec: float = 0.0) -> None:
+        pass
+
+
+def test_live_toggle_event_goes_out_ahead_of_the_held_data(session):
+    """Live, the logger holds data rows between sends (one message per entity each), but a toggle's
+    event is sent at once: a viewer that ingests few messages per frame shows it without first
+    working through the data."""
+    from app.engine import EngineConfig
+
+    stream = _SentStream()
+    eng = session.engine(rerun_factory=lambda _g: stream, config=EngineConfig(live_log_s=30.0))
+    eng.set_speed(5.0)  # past the filters' initialization within the second
+    eng.start(playing=True)
+    try:
+        time.sleep(1.2)
+        assert eng.status.t > session.recording.t_start + 3.0  # it is replaying
+        t_click = time.perf_counter()
+        eng.set_switch("wekf", "wminet", False)
+        assert eng.barrier()
+        before_stop = list(stream.sent)
+    finally:
+        eng.stop()
+    sent_paths = {p for _, p in before_stop}
+    # the event went out right after the click; no data row did (the first data send is 30 s away)
+    assert [p for t, p in before_stop if t >= t_click] == ["events"], before_stop
+    assert not any(p.startswith(("world/runs/", "imu/", "errors/", "nis/")) for p in sent_paths)
+    # stopping sends what was held, and the engine's results never waited for it
+    after = {p for _, p in stream.sent[len(before_stop):]}
+    assert {"world/runs/wekf/track", "world/runs/ekf/track", "imu/RL/acc"} <= after, after
+    assert eng.results()["wekf"].arrays()["t"].size > 0
+
+
+def test_live_data_is_sent_once_per_batch_interval(session):
+    from app.engine import EngineConfig
+
+    stream = _SentStream()
+    eng = session.engine(rerun_factory=lambda _g: stream, config=EngineConfig(live_log_s=0.5))
+    eng.set_speed(5.0)
+    eng.start(playing=True)
+    try:
+        time.sleep(2.6)
+    finally:
+        eng.stop()
+    sends = [t for t, p in stream.sent if p == "world/runs/ekf/track"]
+    # one send per 0.5 s of wall time (+ the one at stop), not one per 40 ms engine tick (~65)
+    assert 4 <= len(sends) <= 7, len(sends)
+    assert min(np.diff(sends)[:-1]) > 0.4

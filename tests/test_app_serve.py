@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import socket
@@ -74,3 +75,57 @@ def test_serve_prints_urls_and_ctrl_c_stops_everything(tmp_path):
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
+
+
+def _start_serve(tmp_path: Path) -> tuple[subprocess.Popen[str], dict[str, int]]:
+    """``wekf serve`` (ekf, paused) in its own session; returns once it printed "Ctrl-C to stop"."""
+    wanted = (("grpc", 19786), ("web", 19300), ("panel", 18390))
+    ports = {name: free_port("127.0.0.1", p) for name, p in wanted}
+    cmd = [sys.executable, "-m", "app.cli", "serve", "--runs", "ekf", "--heading", "truth", "--paused",
+           "--grpc-port", str(ports["grpc"]), "--web-port", str(ports["web"]),
+           "--panel-port", str(ports["panel"])]
+    proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env={**os.environ, "PYTHONPATH": str(REPO)}, start_new_session=True)
+    lines: list[str] = []
+    deadline = time.monotonic() + 90
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if not line:
+            break
+        lines.append(line)
+        if line.startswith("Ctrl-C"):
+            return proc, ports
+    proc.kill()
+    raise AssertionError("wekf serve did not come up:\n" + "".join(lines))
+
+
+def _alive(pids: list[int]) -> list[int]:
+    return [k for k in pids if os.path.exists(f"/proc/{k}") and
+            "zombie" not in Path(f"/proc/{k}/status").read_text().lower()]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", [signal.SIGHUP, signal.SIGKILL], ids=["SIGHUP", "SIGKILL"])
+def test_serve_killed_leaves_no_viewer_behind(tmp_path, sig):
+    """SIGHUP (terminal closed) shuts down as Ctrl-C does; even SIGKILL, which no handler sees, takes
+    the viewer child with it (the kernel's parent-death signal) and frees its ports."""
+    proc, ports = _start_serve(tmp_path)
+    kids: list[int] = []
+    try:
+        kids = _children_of(proc.pid)
+        assert kids and all(_listening(p) for p in ports.values())
+        os.kill(proc.pid, sig)  # the wekf process only, not its session
+        rc = proc.wait(timeout=30)
+        assert rc == (0 if sig == signal.SIGHUP else -signal.SIGKILL)
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and (_alive(kids) or any(_listening(p) for p in ports.values())):
+            time.sleep(0.1)
+        assert not _alive(kids), f"orphaned children after {sig.name}: {_alive(kids)}"
+        assert not any(_listening(p) for p in ports.values())
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+        for k in _alive(kids):
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(k, signal.SIGKILL)

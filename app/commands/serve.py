@@ -15,6 +15,7 @@ import threading
 from typing import Any
 
 from app.commands.replay import add_common_arguments
+from app.engine import EngineConfig
 
 log = logging.getLogger("wekf.serve")
 
@@ -33,6 +34,10 @@ def add_parser(subparsers: Any, name: str, help: str) -> argparse.ArgumentParser
     p.add_argument("--native", action="store_true", help="also open the native viewer (needs a display)")
     p.add_argument("--speed", default="1", help="initial replay speed factor, or 'max' (default 1)")
     p.add_argument("--paused", action="store_true", help="start paused")
+    p.add_argument("--live-log-s", type=float, default=EngineConfig.live_log_s, metavar="S",
+                   help="seconds between sends of new results to the viewer (default %(default)g; toggles "
+                        "and other events go out at once). Lower is smoother with a fast (GPU) viewer; "
+                        "raise it if the viewer's latency readout keeps growing (software rendering)")
     return p
 
 
@@ -47,8 +52,12 @@ def run(args: argparse.Namespace) -> int:
                       panel_port=args.panel_port, viewer=args.viewer, native=args.native,
                       playing=not args.paused, speed=speed)
     stop = threading.Event()
-    server = LiveServer(session, cfg)
-    prev = signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    if not args.live_log_s > 0:
+        raise SystemExit(f"--live-log-s must be positive, got {args.live_log_s}")
+    server = LiveServer(session, cfg, engine_config=EngineConfig(layout=session.layout,
+                                                                 live_log_s=args.live_log_s))
+    # SIGTERM (kill, a service manager) and SIGHUP (the terminal closed) shut down as Ctrl-C does
+    prev = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGTERM, signal.SIGHUP)}
     try:
         server.start()
         print(f"replaying {session.recording.name} ({session.recording.duration:.0f} s), runs "
@@ -67,5 +76,6 @@ def run(args: argparse.Namespace) -> int:
     finally:
         print("shutting down ...", flush=True)
         server.close()
-        signal.signal(signal.SIGTERM, prev)
+        for sig, handler in prev.items():
+            signal.signal(sig, handler)
     return 0
