@@ -418,10 +418,13 @@ def main() -> int:
     print(f"null control: {null_changes} of {null_windows} windows of {args.window:.0f} s without a click "
           f"had a change in the events region (an ordinary redraw, or an earlier toggle arriving late); "
           f"toggles skipped for want of a quiet window: {skipped}")
-    if to_visible and (not_visible or null_changes):
+    if to_visible and not_visible:
         print("CAVEAT: some clicks were not visible within the window, so the viewer lags: a change seen "
               "after a click may be an earlier click's row arriving late (pixels cannot tell which); the "
               "'visible' figures above are then not a latency of that click (see the figures / events rows)")
+    elif to_visible and null_changes:
+        print("CAVEAT: some windows without a click had a change too (rate above): a change seen after a "
+              "click is the click's row only that often less (see the figures / events rows)")
     if args.figures and pair is not None:
         for note in save_figures(pair[0], pair[1], clip):
             print(f"figure: {note}")
