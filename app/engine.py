@@ -648,9 +648,9 @@ class ReplayEngine:
                 changed = True
             if changed:
                 self._collect_and_log()  # the commands' events go out at once, the data rows are held
-                sent = self._generation != gen or any(c.kind == "seek" for c in cmds)
+                sent = self._generation != gen or any(c.kind == "seek" for c in cmds) or not self._playing
                 if sent:
-                    self._send_held()  # a new generation or a jump: show its data now, too
+                    self._send_held()  # a new generation, a jump or a pause: show its data now, too
                 self._flush()
                 self._publish()
                 now = time.perf_counter()

@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
+SHORT_S = 10.0  # length of the recording that measures the fixed cost of `wekf replay` [s]
 sys.path.insert(0, str(REPO))
 
 
@@ -75,21 +76,25 @@ def _timed_process(argv: list[str]) -> tuple[float, float]:
     return wall, (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
 
 
-def bench_cli(rec_path: Path, ck: Path, out: Path, heading: str) -> dict[str, float]:
-    """``wekf replay`` end to end in a fresh process, and the fixed start-up cost in another one.
+def bench_cli(rec_path: Path, short_path: Path, ck: Path, out: Path, heading: str) -> dict[str, float]:
+    """``wekf replay`` end to end in a fresh process, and its fixed cost in another one.
 
-    Start-up: a process that imports what ``wekf replay`` imports and loads the compiled filter kernels
-    (the numba cache), then exits; it does not grow with the recording's length.
+    Fixed cost: the same command on a short recording (``short_path``, a few seconds of the same kind):
+    interpreter, imports (filterpy pulls in ``scipy.stats``; rerun-sdk; numba), the compiled kernels
+    loaded from their cache, the viewer blueprint, an almost empty ``.rrd``. It does not grow with the
+    recording's length; ``duration / fixed`` is the ceiling of the end-to-end ratio at zero cost per
+    recorded second.
     """
-    argv = [sys.executable, "-m", "app.cli", "-q", "replay", str(rec_path), "--runs", "ekf,wekf",
-            "--checkpoint", str(ck), "--rrd", str(out), "--heading", heading]
-    _timed_process(argv)  # warm-up: OS file cache, numba kernel cache
-    wall, cpu = _timed_process(argv)
+    def argv(rec: Path, rrd: Path) -> list[str]:
+        return [sys.executable, "-m", "app.cli", "-q", "replay", str(rec), "--runs", "ekf,wekf",
+                "--checkpoint", str(ck), "--rrd", str(rrd), "--heading", heading]
+
+    _timed_process(argv(rec_path, out))  # warm-up: OS file cache, numba kernel cache
+    wall, cpu = _timed_process(argv(rec_path, out))
     assert out.is_file()
-    startup = ("import app.cli, app.commands.replay, app.export, app.rerun_log, app.sources, rerun; "
-               "import filters.tracker, wminet.inference, recordings; "
-               "from filters.kernels import increment_block")
-    s_wall, s_cpu = _timed_process([sys.executable, "-c", startup])
+    short_out = out.with_name("short.rrd")
+    _timed_process(argv(short_path, short_out))
+    s_wall, s_cpu = _timed_process(argv(short_path, short_out))
     return {"wall": wall, "cpu": cpu, "startup_wall": s_wall, "startup_cpu": s_cpu}
 
 
@@ -253,18 +258,26 @@ def main() -> int:
               f"{len(rec.gnss)} GNSS fixes (simulated in {time.perf_counter() - t0:.1f} s)")
         rec_path = tmp / "bench.wekf"
         save(rec, rec_path)
+        from recordings.ops import slice_time
+
+        short = slice_time(rec, rec.t_start, rec.t_start + SHORT_S)
+        short_path = tmp / "short.wekf"
+        save(short, short_path)
         ck, ck_note = checkpoint(tmp)
         print(f"WMINet: {ck_note}")
-        c = bench_cli(rec_path, ck, tmp / "out.rrd", args.heading)
+        c = bench_cli(rec_path, short_path, ck, tmp / "out.rrd", args.heading)
         size = (tmp / "out.rrd").stat().st_size / 1e6
         wall, cpu = c["wall"], c["cpu"]
         print("\n(wall = elapsed time on a shared machine; CPU = CPU time of the process and its workers)")
         print(f"`wekf replay` in a fresh process (both runs, .rrd {size:.1f} MB): wall {wall:.2f} s = "
               f"{rec.duration / wall:.0f}x real time; CPU {cpu:.2f} s = {rec.duration / cpu:.0f}x")
         sw, sc = c["startup_wall"], c["startup_cpu"]
-        print(f"  of which start-up (imports, kernel cache; independent of the length): wall {sw:.2f} s, "
-              f"CPU {sc:.2f} s; after start-up: wall {wall - sw:.2f} s = {rec.duration / (wall - sw):.0f}x "
-              f"real time, CPU {cpu - sc:.2f} s = {rec.duration / (cpu - sc):.0f}x")
+        print(f"  fixed cost (the same command on a {SHORT_S:g} s recording: imports, kernel cache, "
+              "blueprint): "
+              f"wall {sw:.2f} s, CPU {sc:.2f} s = a ceiling of {rec.duration / sw:.0f}x real time end to end "
+              f"for {rec.duration:.0f} s at zero cost per second")
+        print(f"  after it: wall {wall - sw:.2f} s = {rec.duration / (wall - sw):.0f}x real time, "
+              f"CPU {cpu - sc:.2f} s = {rec.duration / (cpu - sc):.0f}x")
         b = bench_breakdown(rec, ck, args.heading)
         fl, flc = b["filters_and_logging_s"], b["filters_and_logging_cpu_s"]
         fs, fsc = b["filters_serial_s"], b["filters_serial_cpu_s"]

@@ -308,15 +308,19 @@ def test_live_toggle_event_goes_out_ahead_of_the_held_data(session):
         t_click = time.perf_counter()
         eng.set_switch("wekf", "wminet", False)
         assert eng.barrier()
-        before_stop = list(stream.sent)
+        before_pause = list(stream.sent)
+        eng.pause()
+        assert eng.barrier()
+        paused = list(stream.sent)
     finally:
         eng.stop()
-    sent_paths = {p for _, p in before_stop}
+    sent_paths = {p for _, p in before_pause}
     # the event went out right after the click; no data row did (the first data send is 30 s away)
-    assert [p for t, p in before_stop if t >= t_click] == ["events"], before_stop
+    assert [p for t, p in before_pause if t >= t_click] == ["events"], before_pause
     assert not any(p.startswith(("world/runs/", "imu/", "errors/", "nis/")) for p in sent_paths)
-    # stopping sends what was held, and the engine's results never waited for it
-    after = {p for _, p in stream.sent[len(before_stop):]}
+    # a pause sends what was held (the viewer catches up with the paused engine); the engine's results
+    # never waited for it
+    after = {p for _, p in paused[len(before_pause):]}
     assert {"world/runs/wekf/track", "world/runs/ekf/track", "imu/RL/acc"} <= after, after
     assert eng.results()["wekf"].arrays()["t"].size > 0
 
