@@ -607,19 +607,32 @@ def scene_bounds(recording: Recording) -> tuple[np.ndarray, float]:
 
 
 def blueprint(recording: Recording, runs: tuple[str, ...], live: bool = False,
-              live_window_s: float = 20.0) -> Any:
+              live_window_s: float = 20.0, live_history_s: float | None = 120.0) -> Any:
     """The default layout: top-down view (and map, as a tab) left; errors, NIS, IMU tabs, events right.
 
     ``live`` (``wekf serve``): the time panel follows the newest data (a viewer opened mid-session
-    would otherwise play from the start), and the IMU plots scroll over the last ``live_window_s``
-    seconds (drawing every 120 Hz sample since the start is what slows a software-rendered viewer).
+    would otherwise play from the start), the IMU plots scroll over the last ``live_window_s``
+    seconds, and the top-down view, the map, the error and the NIS plots show the last
+    ``live_history_s`` seconds (``None``: everything since the start; the viewer's time-range setting
+    of a view widens it). Why: everything drawn since the start makes each frame of a
+    software-rendered web viewer slower as the session goes on (measured: 0.7 s -> 1.5 s per frame in
+    10 minutes, flat at ~0.8 s with a 120 s trail), and a slower viewer ingests less of the live stream
+    per second (see :class:`RerunLogger`) until it falls behind for good. The ``.rrd`` of
+    ``wekf replay`` shows the whole history.
     """
     import rerun.blueprint as rrb
 
     center, half = scene_bounds(recording)
+
+    def trailing(seconds: float) -> Any:
+        return rrb.VisibleTimeRanges(
+            timeline=TIMELINE, start=rrb.TimeRangeBoundary.cursor_relative(seconds=-seconds),
+            end=rrb.TimeRangeBoundary.cursor_relative())
+
     up_to_cursor = rrb.VisibleTimeRanges(
         timeline=TIMELINE, start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative()
     )
+    history = trailing(live_history_s) if live and live_history_s is not None else up_to_cursor
     latest = rrb.VisibleTimeRanges(
         timeline=TIMELINE, start=rrb.TimeRangeBoundary.cursor_relative(),
         end=rrb.TimeRangeBoundary.cursor_relative()
@@ -632,19 +645,16 @@ def blueprint(recording: Recording, runs: tuple[str, ...], live: bool = False,
         look_target=[float(center[0]), float(center[1]), 0.0],
         eye_up=[0.0, 1.0, 0.0],
     )
-    world = rrb.Spatial3DView(origin=WORLD, name="top-down (E, N)", time_ranges=up_to_cursor,
+    world = rrb.Spatial3DView(origin=WORLD, name="top-down (E, N)", time_ranges=history,
                               overrides=overrides, eye_controls=eye)
     left: list[Any] = [world]
     if recording.origin is not None:
         # MapView has no view-wide time range: give each accumulating entity its own.
-        map_over: dict[str, Any] = {f"/{p}": [up_to_cursor] for p in (MAP_GT, MAP_GNSS)}
-        map_over.update({f"/{map_run(r)}": [up_to_cursor] for r in runs})
+        map_over: dict[str, Any] = {f"/{p}": [history] for p in (MAP_GT, MAP_GNSS)}
+        map_over.update({f"/{map_run(r)}": [history] for r in runs})
         left.append(rrb.MapView(origin=MAP, name="map (no tiles offline)", overrides=map_over))
-    imu_range: dict[str, Any] = {}
-    if live:
-        imu_range["time_ranges"] = rrb.VisibleTimeRanges(
-            timeline=TIMELINE, start=rrb.TimeRangeBoundary.cursor_relative(seconds=-live_window_s),
-            end=rrb.TimeRangeBoundary.cursor_relative())
+    imu_range = {"time_ranges": trailing(live_window_s)} if live else {}
+    plot_range = {"time_ranges": history} if live and live_history_s is not None else {}
     imu_views = [
         rrb.Vertical(
             rrb.TimeSeriesView(origin=f"imu/{i}/acc", name=f"{i} specific force", **imu_range),
@@ -659,9 +669,9 @@ def blueprint(recording: Recording, runs: tuple[str, ...], live: bool = False,
     nis_contents = [f"+ /{run_nis(r, k)}" for r in runs for k in kinds]
     nis_contents += [f"+ /{run_nis_bound(runs[0], k)}" for k in kinds] if runs else []
     right = rrb.Vertical(
-        rrb.TimeSeriesView(origin="errors", name="horizontal position error vs GT [m]"),
+        rrb.TimeSeriesView(origin="errors", name="horizontal position error vs GT [m]", **plot_range),
         rrb.TimeSeriesView(origin="nis", name="NIS of GNSS / WMINet updates, χ² 95% bound",
-                           contents=nis_contents),
+                           contents=nis_contents, **plot_range),
         rrb.Tabs(*imu_views, name="wheel IMUs") if imu_views else rrb.TextLogView(origin=EVENTS),
         rrb.TextLogView(origin=EVENTS, name="events"),
     )

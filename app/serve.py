@@ -150,12 +150,17 @@ class ServeConfig:
     playing: bool = True
     speed: float = 1.0
     memory_limit: str = "1GiB"
+    # seconds of history the live top-down view, map, error and NIS plots show (None: all; see
+    # app.rerun_log.blueprint: a software-rendered viewer slows down as drawn history accumulates)
+    history_s: float | None = 120.0
 
     def __post_init__(self) -> None:
         if self.viewer not in ("child", "inprocess", "none"):
             raise ValueError(f"ServeConfig.viewer must be child, inprocess or none, got {self.viewer!r}")
         if not self.speed > 0:
             raise ValueError("ServeConfig.speed must be positive")
+        if self.history_s is not None and not self.history_s > 0:
+            raise ValueError(f"ServeConfig.history_s must be positive or None, got {self.history_s!r}")
 
 
 class LiveServer:
@@ -229,7 +234,7 @@ class LiveServer:
         rec_ = self.session.recording
         runs = tuple(s.name for s in self.session.specs)
         rec = rr.RecordingStream("wekf", recording_id=f"wekf-{rec_.name}-{os.getpid()}-{generation}")
-        bp = blueprint(rec_, runs, live=True)
+        bp = blueprint(rec_, runs, live=True, live_history_s=self.config.history_s)
         rec.connect_grpc(self.grpc_url, default_blueprint=bp)
         rec.send_blueprint(bp)
         if self._streams:  # an older generation: flush and close it

@@ -242,8 +242,8 @@ def main() -> int:
     ap.add_argument("--live-log-s", type=float, default=None, help="as `wekf serve --live-log-s`: seconds "
                     "between the engine's batched sends to the viewer (default: EngineConfig's)")
     ap.add_argument("--paused", action="store_true", help="diagnostic: pause the replay once the viewer has "
-                    "drawn (and give it 20 s to catch up), so it receives nothing but the toggles' events: "
-                    "the floor of the latency on this machine")
+                    "drawn (and give it 20 s to catch up), so it receives nothing but the toggles' events "
+                    "(measured: the idle web viewer did not redraw for them within 15 s, 0 of 5)")
     ap.add_argument("--figures", action="store_true", help="write docs/figures/toggle_visible_*.png")
     ap.add_argument("--last-frame", type=Path, default=None, help="save the viewer's last frame (PNG) here")
     args = ap.parse_args()
@@ -394,7 +394,8 @@ def main() -> int:
             pump(viewer, time.time() + 1.0)  # let the change settle before the next null window
         stop.set()
         thread.join()
-        dts = np.diff(sc.swaps[n_frames0:])
+        swaps = np.asarray(sc.swaps[n_frames0:])
+        dts = np.diff(swaps)
         lag = sc.lags[n_frames0:]
         sc.stop()
         if args.last_frame is not None:
@@ -412,6 +413,11 @@ def main() -> int:
               f"{1e3 * np.median(dts):.0f} ms, p95 {1e3 * np.percentile(dts, 95):.0f} ms "
               f"({len(lag)} frames); frame swap -> received here: median {1e3 * np.median(lag):.0f} ms "
               "(not part of the latency)")
+        # does the viewer get slower as the session goes on? median frame interval per 2 minutes
+        minute = (swaps[1:] - swaps[0]) // 120.0
+        bins = [f"{2 * int(m)}-{2 * int(m) + 2} min {1e3 * np.median(dts[minute == m]):.0f} ms"
+                for m in np.unique(minute) if np.sum(minute == m) >= 5]
+        print("  by session time: " + ", ".join(bins))
     print(f"click -> engine applied: {stats_ms(to_applied)}")
     print(f"click -> visible in the web viewer: {stats_ms(to_visible)}; not visible within "
           f"{args.window:.0f} s: {not_visible} of {args.toggles}")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pyarrow as pa
 from rerun.chunk import RrdReader
@@ -230,3 +232,21 @@ def test_live_blueprint_follows_and_scrolls_the_imu_plots():
     file_bp = L.blueprint(rec, ("ekf", "wekf"))
     assert file_bp.time_panel.play_state is None
     assert not any((v.properties or {}) for v in imu_views(file_bp))
+
+    # live, the top-down view, the error and the NIS plots show the last 120 s (a software-rendered
+    # viewer gets slower with everything drawn since the start); the file, and history_s=None, all of it
+    def start_s(view):  # the start boundary relative to the cursor [s]; -inf when infinite
+        rng = view.properties["VisibleTimeRanges"].ranges.as_arrow_array().to_pylist()
+        start = rng[0]["range"]["start"]
+        return -math.inf if start is None else start / 1e9
+
+    def history_views(bp):
+        world = bp.root_container.contents[0].contents[0]  # left: tabs of top-down and map
+        return [world, *bp.root_container.contents[1].contents[:2]]
+
+    assert [start_s(v) for v in history_views(live)] == [-120.0] * 3
+    full = L.blueprint(rec, ("ekf", "wekf"), live=True, live_history_s=None)
+    for bp in (file_bp, full):
+        world, errors, nis = history_views(bp)
+        assert start_s(world) == -math.inf  # everything up to the cursor
+        assert not (errors.properties or nis.properties)

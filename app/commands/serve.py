@@ -16,6 +16,7 @@ from typing import Any
 
 from app.commands.replay import add_common_arguments
 from app.engine import EngineConfig
+from app.serve import ServeConfig
 
 log = logging.getLogger("wekf.serve")
 
@@ -34,6 +35,10 @@ def add_parser(subparsers: Any, name: str, help: str) -> argparse.ArgumentParser
     p.add_argument("--native", action="store_true", help="also open the native viewer (needs a display)")
     p.add_argument("--speed", default="1", help="initial replay speed factor, or 'max' (default 1)")
     p.add_argument("--paused", action="store_true", help="start paused")
+    p.add_argument("--history-s", type=float, default=ServeConfig.history_s, metavar="S",
+                   help="seconds of history the top-down view, map, error and NIS plots show live "
+                        "(default %(default)g; 0: everything since the start, which slows a software-"
+                        "rendered viewer as the session goes on; the .rrd of wekf replay has it all)")
     p.add_argument("--live-log-s", type=float, default=EngineConfig.live_log_s, metavar="S",
                    help="seconds between sends of new results to the viewer (default %(default)g; toggles "
                         "and other events go out at once). Lower is smoother with a fast (GPU) viewer; "
@@ -43,17 +48,20 @@ def add_parser(subparsers: Any, name: str, help: str) -> argparse.ArgumentParser
 
 def run(args: argparse.Namespace) -> int:
     from app.rerun_log import LayoutConfig
-    from app.serve import LiveServer, ServeConfig
+    from app.serve import LiveServer
     from app.sources import build_session
 
+    if not args.history_s >= 0:
+        raise SystemExit(f"--history-s must be >= 0, got {args.history_s}")
+    if not args.live_log_s > 0:
+        raise SystemExit(f"--live-log-s must be positive, got {args.live_log_s}")
     speed = math.inf if str(args.speed).lower() in ("max", "inf") else float(args.speed)
     session = build_session(args, layout=LayoutConfig(k_sigma=args.cov_k, imu_decimation=args.imu_decimation))
     cfg = ServeConfig(host=args.host, grpc_port=args.grpc_port, web_port=args.web_port,
                       panel_port=args.panel_port, viewer=args.viewer, native=args.native,
-                      playing=not args.paused, speed=speed)
+                      playing=not args.paused, speed=speed,
+                      history_s=None if args.history_s == 0 else args.history_s)
     stop = threading.Event()
-    if not args.live_log_s > 0:
-        raise SystemExit(f"--live-log-s must be positive, got {args.live_log_s}")
     server = LiveServer(session, cfg, engine_config=EngineConfig(layout=session.layout,
                                                                  live_log_s=args.live_log_s))
     # SIGTERM (kill, a service manager) and SIGHUP (the terminal closed) shut down as Ctrl-C does
