@@ -31,9 +31,10 @@ def _children_of(pid: int) -> list[int]:
     return kids + [g for k in kids for g in _children_of(k)]
 
 
-@pytest.mark.slow
-def test_serve_prints_urls_and_ctrl_c_stops_everything(tmp_path):
-    wanted = (("grpc", 19776), ("web", 19290), ("panel", 18380))
+def _start_serve(tmp_path: Path, wanted: tuple[tuple[str, int], ...]
+                 ) -> tuple[subprocess.Popen[str], dict[str, int], str]:
+    """``wekf serve`` (ekf, paused) in its own session on free ports near ``wanted``; returns once it
+    printed "Ctrl-C to stop", with what it printed."""
     ports = {name: free_port("127.0.0.1", p) for name, p in wanted}
     cmd = [sys.executable, "-m", "app.cli", "serve", "--runs", "ekf", "--heading", "truth", "--paused",
            "--grpc-port", str(ports["grpc"]), "--web-port", str(ports["web"]),
@@ -41,16 +42,27 @@ def test_serve_prints_urls_and_ctrl_c_stops_everything(tmp_path):
     proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             env={**os.environ, "PYTHONPATH": str(REPO)}, start_new_session=True)
     lines: list[str] = []
+    deadline = time.monotonic() + 90
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if not line:
+            break
+        lines.append(line)
+        if line.startswith("Ctrl-C"):
+            return proc, ports, "".join(lines)
+    proc.kill()
+    raise AssertionError("wekf serve did not come up:\n" + "".join(lines))
+
+
+def _alive(pids: list[int]) -> list[int]:
+    return [k for k in pids if os.path.exists(f"/proc/{k}") and
+            "zombie" not in Path(f"/proc/{k}/status").read_text().lower()]
+
+
+@pytest.mark.slow
+def test_serve_prints_urls_and_ctrl_c_stops_everything(tmp_path):
+    proc, ports, text = _start_serve(tmp_path, (("grpc", 19776), ("web", 19290), ("panel", 18380)))
     try:
-        deadline = time.monotonic() + 90
-        while time.monotonic() < deadline:
-            line = proc.stdout.readline()
-            if not line:
-                break
-            lines.append(line)
-            if line.startswith("Ctrl-C"):
-                break
-        text = "".join(lines)
         assert "Ctrl-C to stop" in text, text
         assert f"http://127.0.0.1:{ports['web']}/?url=" in text
         assert f"control panel:    http://127.0.0.1:{ports['panel']}" in text
@@ -68,40 +80,11 @@ def test_serve_prints_urls_and_ctrl_c_stops_everything(tmp_path):
         assert proc.wait(timeout=30) == 0
         time.sleep(0.5)
         assert not any(_listening(p) for p in ports.values())
-        alive = [k for k in kids if os.path.exists(f"/proc/{k}") and
-                 "zombie" not in Path(f"/proc/{k}/status").read_text().lower()]
-        assert not alive, f"orphaned children: {alive}"
+        assert not _alive(kids), f"orphaned children: {_alive(kids)}"
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
-
-
-def _start_serve(tmp_path: Path) -> tuple[subprocess.Popen[str], dict[str, int]]:
-    """``wekf serve`` (ekf, paused) in its own session; returns once it printed "Ctrl-C to stop"."""
-    wanted = (("grpc", 19786), ("web", 19300), ("panel", 18390))
-    ports = {name: free_port("127.0.0.1", p) for name, p in wanted}
-    cmd = [sys.executable, "-m", "app.cli", "serve", "--runs", "ekf", "--heading", "truth", "--paused",
-           "--grpc-port", str(ports["grpc"]), "--web-port", str(ports["web"]),
-           "--panel-port", str(ports["panel"])]
-    proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            env={**os.environ, "PYTHONPATH": str(REPO)}, start_new_session=True)
-    lines: list[str] = []
-    deadline = time.monotonic() + 90
-    while time.monotonic() < deadline:
-        line = proc.stdout.readline()
-        if not line:
-            break
-        lines.append(line)
-        if line.startswith("Ctrl-C"):
-            return proc, ports
-    proc.kill()
-    raise AssertionError("wekf serve did not come up:\n" + "".join(lines))
-
-
-def _alive(pids: list[int]) -> list[int]:
-    return [k for k in pids if os.path.exists(f"/proc/{k}") and
-            "zombie" not in Path(f"/proc/{k}/status").read_text().lower()]
 
 
 @pytest.mark.slow
@@ -109,7 +92,7 @@ def _alive(pids: list[int]) -> list[int]:
 def test_serve_killed_leaves_no_viewer_behind(tmp_path, sig):
     """SIGHUP (terminal closed) shuts down as Ctrl-C does; even SIGKILL, which no handler sees, takes
     the viewer child with it (the kernel's parent-death signal) and frees its ports."""
-    proc, ports = _start_serve(tmp_path)
+    proc, ports, _ = _start_serve(tmp_path, (("grpc", 19786), ("web", 19300), ("panel", 18390)))
     kids: list[int] = []
     try:
         kids = _children_of(proc.pid)
