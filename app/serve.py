@@ -90,6 +90,9 @@ def rerun_binary() -> str:
     return found
 
 
+_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+
+
 def die_with_parent() -> Callable[[], None] | None:
     """Linux: a ``preexec_fn`` that makes the child receive SIGTERM when this process dies.
 
@@ -114,9 +117,6 @@ def die_with_parent() -> Callable[[], None] | None:
             os._exit(1)
 
     return preexec
-
-
-_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 
 
 def stop_process_group(proc: subprocess.Popen[Any], timeout: float = 5.0) -> None:
