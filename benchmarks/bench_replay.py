@@ -3,9 +3,11 @@
     .venv/bin/python benchmarks/bench_replay.py [--duration 600] [--naive-seconds 60] [--browser]
 
 1. A simulated 10-minute recording with two wheel IMUs (RL, RR at 120 Hz, 5 Hz GNSS) is written to a
-   .wekf file, then ``wekf replay FILE --runs ekf,wekf`` runs in-process exactly as a user runs it
-   (load, WMINet inference, both filters, Rerun logging, atomic .rrd). Reported as a multiple of real
-   time, with a breakdown (WMINet, filters without logging, logging).
+   .wekf file, then ``wekf replay FILE --runs ekf,wekf`` runs in a fresh process exactly as a user runs
+   it (load, WMINet inference, both filters, Rerun logging, atomic .rrd), and once more on a 10 s slice
+   of the same recording: its fixed cost (imports, kernel cache, blueprint), which bounds the ratio.
+   Reported as a multiple of real time, with an in-process breakdown (WMINet, filters without
+   logging, logging).
 2. The naive implementation, in the same run: the same two Trackers stepped one IMU sample at a time
    (``advance_to`` per sample) with one ``rr.log`` per IMU sample and per filter epoch. It is run over
    the first ``--naive-seconds`` of the recording and compared with the engine over the same slice.
@@ -95,7 +97,7 @@ def bench_cli(rec_path: Path, short_path: Path, ck: Path, out: Path, heading: st
     short_out = out.with_name("short.rrd")
     _timed_process(argv(short_path, short_out))
     s_wall, s_cpu = _timed_process(argv(short_path, short_out))
-    return {"wall": wall, "cpu": cpu, "startup_wall": s_wall, "startup_cpu": s_cpu}
+    return {"wall": wall, "cpu": cpu, "fixed_wall": s_wall, "fixed_cpu": s_cpu}
 
 
 def _cpu() -> float:
@@ -271,7 +273,7 @@ def main() -> int:
         print("\n(wall = elapsed time on a shared machine; CPU = CPU time of the process and its workers)")
         print(f"`wekf replay` in a fresh process (both runs, .rrd {size:.1f} MB): wall {wall:.2f} s = "
               f"{rec.duration / wall:.0f}x real time; CPU {cpu:.2f} s = {rec.duration / cpu:.0f}x")
-        sw, sc = c["startup_wall"], c["startup_cpu"]
+        sw, sc = c["fixed_wall"], c["fixed_cpu"]
         print(f"  fixed cost (the same command on a {SHORT_S:g} s recording: imports, kernel cache, "
               "blueprint): "
               f"wall {sw:.2f} s, CPU {sc:.2f} s = a ceiling of {rec.duration / sw:.0f}x real time end to end "
