@@ -183,7 +183,7 @@ class ImuNoise:
         The standstill statistics of the WID wheel DOTs (:func:`filters.noise_id.standstill_noise`,
         ``scripts/imu_noise_id.py``): gyro white noise 1-2x the datasheet; accelerometer 2-14x (engine
         idling: vibration, which is real specific force the mechanization integrates, not sensor noise).
-        The simulator declares its own truth model (:func:`recordings.simulate.dot_class`); the two
+        The simulator declares its own truth model (:func:`recordings.sim_errors.dot_class`); the two
         agree where the datasheet speaks.
         """
         return cls()

@@ -48,14 +48,8 @@ force, so consumers that treat samples as averages are fine too.
 velocity on the fine grid), like a sampled rate sensor; integrate those with coning/sculling-aware
 ("rate") mechanizations.
 
-Sensor errors (per IMU, :class:`ImuErrorModel`, applied to the ideal samples)
------------------------------------------------------------------------------
-``y = sat(quant((I + S + M) x + b_0 + b_gm(t) + b_rw(t) + n))`` with scale factors ``S`` (diagonal),
-axis non-orthogonality ``M`` (off-diagonal), turn-on bias ``b_0``, bias instability ``b_gm``
-(first-order Gauss-Markov), random walk ``b_rw``, white noise ``n`` (density * sqrt(rate)),
-quantization to the LSB and saturation at the range. Time stamps get optional white jitter (the
-physics stays on the nominal grid). Truth values of the drawn errors go into
-``provenance.estimates["sim_truth"]``.
+Sensor errors: :mod:`recordings.sim_errors` (:class:`~recordings.sim_errors.ImuErrorModel`, applied to
+the ideal samples); wheel slip: :mod:`recordings.sim_slip`.
 """
 
 from __future__ import annotations
@@ -90,11 +84,11 @@ from recordings.model import (
     to_jsonable,
 )
 from recordings.platforms import rosbot_xl
+from recordings.sim_errors import ImuErrorModel, apply_imu_errors, dot_class, ideal_imu
+from recordings.sim_slip import SkidSlipModel, SlipModel, wheel_slip_ratio
 from recordings.trajectories import Segment, TrajectorySpec, periodic_mix, single
 
 log = logging.getLogger(__name__)
-
-DEG = math.pi / 180.0
 
 DEFAULT_ORIGIN = GeodeticOrigin(lat_deg=32.7614, lon_deg=35.0195, h_m=150.0)
 """ENU origin of simulated recordings (University of Haifa area, like the WID trials)."""
@@ -102,141 +96,6 @@ DEFAULT_ORIGIN = GeodeticOrigin(lat_deg=32.7614, lon_deg=35.0195, h_m=150.0)
 MIN_FINE_RATE_HZ = 1000.0
 PAD = 2  # fine-grid steps simulated beyond each end of the recording
 MAX_FINE_RATE_HZ = 50000.0
-
-
-@dataclass(frozen=True)
-class ImuErrorModel:
-    """Sensor errors of one IMU. Defaults: Movella-DOT class (see :func:`dot_class`)."""
-
-    gyro_noise_density: float = 0.007 * DEG  # ARW [rad/s/sqrt(Hz)]  (DOT: 0.007 deg/s/sqrt(Hz))
-    accel_noise_density: float = 120e-6 * G0  # VRW [m/s^2/sqrt(Hz)] (DOT: 120 ug/sqrt(Hz))
-    gyro_bias_sigma: float = 0.5 * DEG  # turn-on bias 1-sigma [rad/s] (WID wheel DOTs: 0.3-1.2 deg/s)
-    accel_bias_sigma: float = 0.03  # turn-on bias 1-sigma [m/s^2] (~3 mg)
-    gyro_bias_instability: float = 10.0 * DEG / 3600.0  # GM 1-sigma [rad/s] (DOT: 10 deg/h)
-    accel_bias_instability: float = 30e-6 * G0  # GM 1-sigma [m/s^2] (DOT: ~30 ug)
-    bias_tau_s: float = 300.0  # GM correlation time [s]
-    gyro_rate_random_walk: float = 0.0  # [rad/s/sqrt(s)]
-    accel_bias_random_walk: float = 0.0  # [m/s^2/sqrt(s)]
-    gyro_scale_sigma: float = 0.002  # scale-factor error 1-sigma (0.2 %)
-    accel_scale_sigma: float = 0.002
-    axis_misalignment_sigma: float = 0.1 * DEG  # sensor axis non-orthogonality 1-sigma [rad]
-    mount_misalignment_sigma: float = 0.5 * DEG  # mounting rotation error 1-sigma per axis [rad]
-    gyro_lsb: float = 4000.0 / 65536.0 * DEG  # quantization step [rad/s] (16 bit over +-2000 deg/s)
-    accel_lsb: float = 32.0 * G0 / 65536.0  # [m/s^2] (16 bit over +-16 g)
-    gyro_range: float = 2000.0 * DEG  # saturation [rad/s]
-    accel_range: float = 16.0 * G0  # saturation [m/s^2]
-    timestamp_jitter_s: float = 0.0  # white time-stamp jitter 1-sigma [s] (DOT clock: exact 8333 us)
-
-    def __post_init__(self) -> None:
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if not (isinstance(v, (int, float)) and not math.isnan(v) and v >= 0.0):
-                raise ValueError(f"ImuErrorModel.{f.name} must be a number >= 0, got {v!r}")
-            if f.name not in ("gyro_range", "accel_range") and math.isinf(v):
-                raise ValueError(f"ImuErrorModel.{f.name} must be finite, got {v!r}")
-        if self.bias_tau_s <= 0.0:
-            raise ValueError("ImuErrorModel.bias_tau_s must be > 0")
-        if self.gyro_range <= 0.0 or self.accel_range <= 0.0:
-            raise ValueError("ImuErrorModel ranges must be > 0 (use inf for no saturation)")
-
-
-def dot_class() -> ImuErrorModel:
-    """Movella-DOT-class errors (datasheet figures as recalled, plus WID-observed turn-on biases):
-    gyro 0.007 deg/s/sqrt(Hz), 10 deg/h bias instability, +-2000 deg/s; accel 120 ug/sqrt(Hz), ~30 ug,
-    +-16 g; 16-bit quantization; turn-on gyro bias 0.5 deg/s (WID standstill: 0.3-1.2 deg/s); 0.2 %
-    scale factor; 0.1 deg axis and 0.5 deg mounting misalignment (WID hub tilt 0.3-1.5 deg)."""
-    return ImuErrorModel()
-
-
-def ideal_imu() -> ImuErrorModel:
-    """No sensor errors at all (also no mounting misalignment, quantization or saturation)."""
-    return ImuErrorModel(
-        gyro_noise_density=0.0,
-        accel_noise_density=0.0,
-        gyro_bias_sigma=0.0,
-        accel_bias_sigma=0.0,
-        gyro_bias_instability=0.0,
-        accel_bias_instability=0.0,
-        gyro_scale_sigma=0.0,
-        accel_scale_sigma=0.0,
-        axis_misalignment_sigma=0.0,
-        mount_misalignment_sigma=0.0,
-        gyro_lsb=0.0,
-        accel_lsb=0.0,
-        gyro_range=math.inf,
-        accel_range=math.inf,
-    )
-
-
-@dataclass(frozen=True)
-class SlipModel:
-    """Longitudinal wheel slip: spin = (1 + s(t)) x rolling speed / radius.
-
-    ``ratio`` is a constant slip ratio for every wheel; ``noise_std`` adds a smooth, zero-mean random
-    slip per wheel (a sum of 6 random sinusoids between ``f_min_hz`` and ``f_max_hz``, seeded).
-    """
-
-    ratio: float = 0.0
-    noise_std: float = 0.0
-    f_min_hz: float = 0.05
-    f_max_hz: float = 1.0
-
-    def __post_init__(self) -> None:
-        if not (math.isfinite(self.ratio) and -0.5 < self.ratio < 0.5):
-            raise ValueError(f"SlipModel.ratio must be in (-0.5, 0.5), got {self.ratio!r}")
-        if not (math.isfinite(self.noise_std) and 0.0 <= self.noise_std < 0.2):
-            raise ValueError(f"SlipModel.noise_std must be in [0, 0.2), got {self.noise_std!r}")
-        if not (0.0 < self.f_min_hz <= self.f_max_hz):
-            raise ValueError("SlipModel needs 0 < f_min_hz <= f_max_hz")
-
-
-@dataclass(frozen=True)
-class SkidSlipModel:
-    """Skid-steer wheel slip: ICR kinematics of the side spins plus longitudinal slip under acceleration.
-
-    A skid-steer vehicle turns by skidding: each side's tread (here its two wheels) rotates about an
-    instantaneous centre of rotation (ICR) that lies outside the wheel line, so the wheels spin as if
-    the track were wider (Mandow, Martinez, Morales, Blanco, Garcia-Cerezo, Gonzalez, "Experimental
-    kinematics for wheeled skid-steer mobile robots", IROS 2007). For a symmetric vehicle whose origin
-    has no lateral velocity (x_ICR = 0, as the simulator's trajectories define it) the spin of a wheel
-    at lateral position ``y_w`` is ``(u - r y_ICR) / radius`` with ``y_ICR = icr_expansion * y_w``; the
-    wheel centre still moves with the rigid body at ``u - r y_w``, so in a turn the outer wheels spin
-    faster and the inner ones slower than they roll. In a turn on the spot the spin is ``icr_expansion``
-    times the rolling spin; driving straight it is exact. The mean of a left and a right wheel's spin
-    is still the speed of their midpoint (symmetric ICRs): the error sits in the difference.
-
-    Literature values (as recalled from the papers; their tables were not re-checked for this model):
-    Mandow et al. identify the wheeled Pioneer 3-AT's side ICRs at about 1.5 times its half track on
-    hard ground (expansion factor chi ~ 1.5, |y_ICR| ~ 0.3 m against a ~0.2 m half track) with x_ICR
-    within a few cm of zero, and a larger factor for the tracked Auriga-alpha; Wang et al., "Analysis
-    and experimental kinematics of a skid-steering wheeled robot based on a laser scanner sensor",
-    Sensors 15:9681 (2015), identify the P3-AT's "ICR coefficient" chi and find it depends on the path
-    curvature and the speed; Pentzer, Brennan, Reichard, "Model-based prediction of skid-steer robot
-    kinematics using online estimation of track instantaneous centers of rotation", J. Field Robotics
-    (2014), estimate the ICRs online on a wheeled and a tracked robot. The default
-    ``icr_expansion`` = 1.5 is the low end of the 1.5-2 range quoted for small robots; chi is taken
-    constant (no curvature or speed dependence).
-
-    ``accel_slip`` [s^2/m]: the longitudinal slip ratio per m/s^2 of the vehicle's forward acceleration
-    (spin faster than rolling when speeding up, slower when braking). A wheel needs slip to transmit a
-    traction force: ``s = mu / C_x`` with ``mu = a / g`` the traction coefficient and ``C_x`` the
-    normalized longitudinal slip stiffness (Pacejka, "Tire and Vehicle Dynamics": ~10-20 for pneumatic
-    tyres on hard ground, lower for small solid robot wheels and loose ground). The default 0.01 s^2/m
-    is ``C_x`` = 1 / (g 0.01) ~ 10: 1 % slip at 1 m/s^2.
-
-    A load-dependent rolling radius is not modelled: on the robot the load transfer in a 1 m/s^2 turn
-    is ~4 % of a wheel's load (centre of mass ~5 cm above the axles, half track 0.135 m), which moves
-    the rolling radius by well under 0.1 %.
-    """
-
-    icr_expansion: float = 1.5
-    accel_slip: float = 0.01
-
-    def __post_init__(self) -> None:
-        if not (isinstance(self.icr_expansion, (int, float)) and 1.0 <= self.icr_expansion <= 3.0):
-            raise ValueError(f"SkidSlipModel.icr_expansion must be in [1, 3], got {self.icr_expansion!r}")
-        if not (isinstance(self.accel_slip, (int, float)) and 0.0 <= self.accel_slip < 0.1):
-            raise ValueError(f"SkidSlipModel.accel_slip must be in [0, 0.1) s^2/m, got {self.accel_slip!r}")
 
 
 def _default_trajectory() -> TrajectorySpec:
@@ -426,95 +285,6 @@ class SimTruth:
     fine_rate_hz: int
 
 
-def _slip(cfg: SimConfig, positions: list[str], t: np.ndarray) -> dict[str, np.ndarray]:
-    s = cfg.slip
-    out = {}
-    for pos in positions:
-        val = np.full_like(t, s.ratio)
-        if s.noise_std > 0.0:
-            rng = _rng(cfg.seed, f"slip/{pos}")
-            n = 6
-            f = rng.uniform(s.f_min_hz, s.f_max_hz, n)
-            ph = rng.uniform(0.0, 2.0 * math.pi, n)
-            a = rng.standard_normal(n)
-            a *= s.noise_std * math.sqrt(2.0) / np.linalg.norm(a)  # rms of the sum = noise_std
-            val = val + np.sum(
-                a[:, None] * np.sin(2.0 * math.pi * f[:, None] * (t - cfg.t0) + ph[:, None]), 0
-            )
-        out[pos] = val
-    return out
-
-
-def _ar1(w: np.ndarray, phi: float, x_prev: np.ndarray) -> np.ndarray:
-    """``x_k = phi x_{k-1} + w_k`` along axis 0, vectorized in blocks (no Python loop per sample).
-
-    Inside a block ``x_{s+i} = phi^i (phi x_{s-1} + sum_{j<=i} phi^-j w_{s+j})``; blocks are short enough
-    that ``phi^-j <= e^2``, which keeps the cumulative sum well conditioned.
-    """
-    n = w.shape[0]
-    out = np.empty_like(w)
-    if phi <= 0.0:
-        return w.copy()
-    block = max(1, min(n, int(2.0 / max(-math.log(phi), 1e-300))))
-    k = np.arange(block, dtype=float)
-    pw = phi**k
-    ipw = phi ** (-k)
-    prev = np.asarray(x_prev, dtype=float)
-    for s in range(0, n, block):
-        m = min(block, n - s)
-        acc = np.cumsum(w[s : s + m] * ipw[:m, None], axis=0)
-        out[s : s + m] = pw[:m, None] * (phi * prev + acc)
-        prev = out[s + m - 1]
-    return out
-
-
-def _bias_process(
-    n: int, dt: float, sigma: float, tau: float, rw: float, rng: np.random.Generator
-) -> np.ndarray:
-    """Stationary Gauss-Markov (sigma, tau) plus random walk (rw per sqrt(s)), (n, 3)."""
-    out = np.zeros((n, 3))
-    if sigma > 0.0:
-        phi = math.exp(-dt / tau)
-        w = rng.standard_normal((n, 3)) * (sigma * math.sqrt(1.0 - phi * phi))
-        x0 = rng.standard_normal(3) * sigma
-        out += _ar1(w, phi, x0)
-    if rw > 0.0:
-        out += np.cumsum(rng.standard_normal((n, 3)) * (rw * math.sqrt(dt)), axis=0)
-    return out
-
-
-def _apply_errors(
-    x: np.ndarray, dt: float, kind: str, m: ImuErrorModel, rng: np.random.Generator
-) -> tuple[np.ndarray, dict[str, Any]]:
-    """Corrupt ideal samples x (N, 3) of one sensor triad (kind 'gyro' or 'accel')."""
-    g = kind == "gyro"
-    sf = rng.standard_normal(3) * (m.gyro_scale_sigma if g else m.accel_scale_sigma)
-    mis = rng.standard_normal((3, 3)) * m.axis_misalignment_sigma
-    np.fill_diagonal(mis, 0.0)
-    T = np.eye(3) + np.diag(sf) + mis
-    b0 = rng.standard_normal(3) * (m.gyro_bias_sigma if g else m.accel_bias_sigma)
-    n = x.shape[0]
-    bias = b0 + _bias_process(
-        n,
-        dt,
-        m.gyro_bias_instability if g else m.accel_bias_instability,
-        m.bias_tau_s,
-        m.gyro_rate_random_walk if g else m.accel_bias_random_walk,
-        rng,
-    )
-    density = m.gyro_noise_density if g else m.accel_noise_density
-    noise = rng.standard_normal((n, 3)) * (density / math.sqrt(dt))
-    y = x @ T.T + bias + noise
-    lsb = m.gyro_lsb if g else m.accel_lsb
-    rng_lim = m.gyro_range if g else m.accel_range
-    n_sat = int(np.count_nonzero(np.abs(y) > rng_lim))
-    y = np.clip(y, -rng_lim, rng_lim)
-    if lsb > 0.0:
-        y = np.round(y / lsb) * lsb
-    info = {"scale": sf.tolist(), "T": T.tolist(), "bias_turn_on": b0.tolist(), "saturated_values": n_sat}
-    return y, info
-
-
 def _ideal_samples(C_ns: np.ndarray, v_n: np.ndarray, dt: float, g: float) -> tuple[np.ndarray, np.ndarray]:
     """Exact increment samples (see module doc) from attitudes and velocities at N+1 instants."""
     C_prev, C_next = C_ns[:-1], C_ns[1:]
@@ -553,7 +323,7 @@ def simulate_with_truth(config: SimConfig) -> tuple[Recording, SimTruth]:
 
     # Wheels: steering, spin, wheel angle on the fine grid.
     positions = [w.position for w in plat.wheels]
-    slip = _slip(cfg, positions, t_f)
+    slip = {pos: wheel_slip_ratio(cfg.slip, t_f - cfg.t0, _rng(cfg.seed, f"slip/{pos}")) for pos in positions}
     rng_w = _rng(cfg.seed, "wheel_angles")
     theta0 = (
         rng_w.uniform(0.0, 2.0 * math.pi, len(positions))
@@ -639,8 +409,8 @@ def simulate_with_truth(config: SimConfig) -> tuple[Recording, SimTruth]:
             w_ideal = _mv(C_sn, w_n[1:])
             f_ideal = _mv(C_sn, a_n - gravity_n(g))
         t_s = t_f[idx[1:]]
-        w_meas, gi = _apply_errors(w_ideal, dt, "gyro", em, rng)
-        f_meas, ai = _apply_errors(f_ideal, dt, "accel", em, rng)
+        w_meas, gi = apply_imu_errors(w_ideal, dt, "gyro", em, rng)
+        f_meas, ai = apply_imu_errors(f_ideal, dt, "accel", em, rng)
         if em.timestamp_jitter_s > 0.0:
             jit = np.clip(rng.standard_normal(t_s.shape) * em.timestamp_jitter_s, -0.4 * dt, 0.4 * dt)
             t_s = t_s + jit

@@ -4,7 +4,7 @@ baseline (wheel spin x radius, heading from the chassis gyro).
 Two modes:
 
 - ``--sim CKPT [CKPT ...]``: the 2 held-out simulated periodic trajectories (``periodic_dataset("test")``),
-  simulated with the skid-steer slip (the default, ``recordings.simulate.SkidSlipModel``) and/or with
+  simulated with the skid-steer slip (the default, ``recordings.sim_slip.SkidSlipModel``) and/or with
   exact rolling (``--skid-slip on|off|both``, default both).
 - ``--wid DIR``: trains a WMINet on WID trials 02/04/06 (fixed epochs, no validation set: there are
   only three training trials) into a temporary folder (never committed) and evaluates on trial 08.

@@ -33,7 +33,8 @@ from filters.metrics import interp_positions, mean_chi2_bounds, prmse
 from filters.state import BLOCKS, ImuNoise, InitialUncertainty
 from filters.tracker import Tracker, TrackerConfig
 from recordings.conventions import dcm_to_quat, quat_to_rotvec
-from recordings.simulate import ImuErrorModel, SimConfig, dot_class, simulate_with_truth
+from recordings.sim_errors import ImuErrorModel, dot_class
+from recordings.simulate import SimConfig, simulate_with_truth
 
 DEG = math.pi / 180.0
 

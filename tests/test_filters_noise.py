@@ -131,7 +131,7 @@ def test_fit_process_noise_grows_the_scale_noise_when_the_sensor_is_worse_than_d
     from dataclasses import replace as dc_replace
 
     from filters.tuning import fit_process_noise
-    from recordings.simulate import dot_class
+    from recordings.sim_errors import dot_class
 
     worse = dc_replace(dot_class(), gyro_scale_sigma=0.03, accel_scale_sigma=0.03,
                        axis_misalignment_sigma=0.03)

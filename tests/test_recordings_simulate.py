@@ -10,16 +10,9 @@ import pytest
 from recordings.conventions import G0, gravity_n, rotvec_to_dcm, wrap_angle
 from recordings.gnss_model import GnssErrorModel
 from recordings.platforms import platform_by_name, rosbot_xl, wid_car
-from recordings.simulate import (
-    ImuErrorModel,
-    SimConfig,
-    SlipModel,
-    fine_rate,
-    ideal_imu,
-    periodic_dataset,
-    simulate,
-    simulate_with_truth,
-)
+from recordings.sim_errors import ImuErrorModel, ideal_imu
+from recordings.sim_slip import SlipModel
+from recordings.simulate import SimConfig, fine_rate, periodic_dataset, simulate, simulate_with_truth
 from recordings.trajectories import Segment, TrajectorySpec, heading_amplitude, periodic_mix, single
 
 DT = 1.0 / 120.0
@@ -488,30 +481,6 @@ def test_cli_simulate_writes_a_loadable_recording(tmp_path) -> None:
     assert not (tmp_path / "bad.wekf").exists()
     assert main(["-q", "simulate", str(tmp_path / "ds.wekf"), "--dataset", "test:2"]) == 0
     assert load(tmp_path / "ds.wekf").name == "sim-test-02-weave_stops"
-
-
-@pytest.mark.parametrize("phi", [0.0, 0.5, 0.97, 0.999999])
-def test_ar1_blocks_match_the_recursion(phi: float) -> None:
-    from recordings.simulate import _ar1
-
-    w = np.random.default_rng(0).standard_normal((3000, 3))
-    x0 = np.array([1.0, -2.0, 0.5])
-    ref = np.empty_like(w)
-    prev = x0
-    for k in range(w.shape[0]):
-        prev = phi * prev + w[k] if phi > 0 else w[k]
-        ref[k] = prev
-    np.testing.assert_allclose(_ar1(w, phi, x0), ref, rtol=1e-10, atol=1e-10)
-
-
-def test_bias_instability_statistics() -> None:
-    from recordings.simulate import _bias_process
-
-    b = _bias_process(200_000, 0.01, 0.3, 5.0, 0.0, np.random.default_rng(1))
-    assert b.std(axis=0) == pytest.approx([0.3] * 3, rel=0.1)
-    e = b[:, 0] - b[:, 0].mean()
-    lag = 500  # 5 s = tau
-    assert np.dot(e[:-lag], e[lag:]) / np.dot(e, e) == pytest.approx(math.exp(-1.0), abs=0.08)
 
 
 def test_random_segment_sequences_simulate_validly() -> None:

@@ -1,4 +1,4 @@
-"""Skid-steer slip of the simulator (recordings.simulate.SkidSlipModel): ICR spin kinematics, slip under
+"""Skid-steer slip of the simulator (recordings.sim_slip.SkidSlipModel): ICR spin kinematics, slip under
 acceleration, which configurations use it, and that noiseless IMU data still integrate to the truth."""
 
 from __future__ import annotations
@@ -11,7 +11,9 @@ import pytest
 from test_recordings_simulate import DT, reference_strapdown
 
 from recordings.platforms import rosbot_xl, wid_car
-from recordings.simulate import SimConfig, SkidSlipModel, ideal_imu, simulate_with_truth
+from recordings.sim_errors import ideal_imu
+from recordings.sim_slip import SkidSlipModel
+from recordings.simulate import SimConfig, simulate_with_truth
 from recordings.trajectories import Segment, TrajectorySpec, periodic_mix, smoothstep
 
 

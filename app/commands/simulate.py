@@ -130,7 +130,8 @@ def build_config(args: argparse.Namespace) -> Any:
     """The SimConfig the arguments describe (raises ValueError with a clear message)."""
     from recordings.gnss_model import GNSS_PAPER_LIKE, GnssErrorModel
     from recordings.platforms import rosbot_xl, wid_car
-    from recordings.simulate import SimConfig, SlipModel, cli_trajectory, periodic_dataset
+    from recordings.sim_slip import SlipModel
+    from recordings.simulate import SimConfig, cli_trajectory, periodic_dataset
 
     if args.dataset:
         split, _, num = args.dataset.partition(":")
