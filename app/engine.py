@@ -21,17 +21,13 @@ filters ahead. A backward seek or a restart starts a new Rerun recording ("gener
 
 from __future__ import annotations
 
-import functools
 import logging
 import math
 import multiprocessing as mp
-import multiprocessing.connection as mp_connection
 import os
-import pickle
 import queue
 import threading
 import time
-import traceback
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
@@ -40,49 +36,12 @@ import numpy as np
 
 from recordings.model import Recording
 
+from .engine_runs import RunState, Snapshot, event_row, field_of, filter_in_workers, hist_slice, update_row
+from .engine_switches import OUTAGE_SWITCH, R_SCALE_SUFFIX, choice_switches, live_switches, switch_names
 from .rerun_log import LayoutConfig, RerunLogger
 from .results import RunResult, UpdateRow
 
 log = logging.getLogger(__name__)
-
-#: A Tracker switch ``<kind>_r_scale`` scales the measurement covariance of the update switch ``<kind>``.
-R_SCALE_SUFFIX = "_r_scale"
-#: The Tracker switch that suspends GNSS updates (the engine sets it on every run at once).
-OUTAGE_SWITCH = "gnss_outage"
-
-
-@functools.cache
-def live_switches() -> tuple[tuple[str, ...], tuple[str, ...]]:
-    """The switches of :data:`filters.tracker.SWITCH_NAMES` a replay drives live, derived from it:
-    ``(update switches, their R scales)``, e.g. ``(("gnss", "wminet"), ("gnss_r_scale",
-    "wminet_r_scale"))``. With :data:`OUTAGE_SWITCH` they are :func:`switch_names`; the Tracker's other
-    switches stay as the run's configuration set them. (Imported on first use: the slow import of
-    ``filters`` is paid only by a process that filters.)"""
-    from filters.tracker import SWITCH_NAMES
-
-    scales = tuple(n for n in SWITCH_NAMES if n.endswith(R_SCALE_SUFFIX))
-    updates = tuple(n.removesuffix(R_SCALE_SUFFIX) for n in scales)
-    missing = [n for n in (*updates, OUTAGE_SWITCH) if n not in SWITCH_NAMES]
-    if missing:
-        raise RuntimeError(f"filters.tracker.SWITCH_NAMES lacks {missing}")
-    return updates, scales
-
-
-@functools.cache
-def choice_switches() -> dict[str, tuple[str, ...]]:
-    """The switches of :data:`filters.tracker.SWITCH_NAMES` that take one of a fixed set of strings
-    (:data:`filters.tracker.SWITCH_CHOICES`, e.g. ``wminet_anchor``: ``("dr", "filter")``), driven live."""
-    from filters.tracker import SWITCH_CHOICES, SWITCH_NAMES
-
-    return {n: tuple(v) for n, v in SWITCH_CHOICES.items() if n in SWITCH_NAMES}
-
-
-def switch_names() -> tuple[str, ...]:
-    """Every switch the engine accepts: the update switches, their R scales, the choice switches, the
-    GNSS outage."""
-    updates, scales = live_switches()
-    return (*updates, *scales, *choice_switches(), OUTAGE_SWITCH)
-
 
 @dataclass(frozen=True)
 class RunSpec:
@@ -163,79 +122,6 @@ class EngineStatus:
     finished: bool
 
 
-# --- reading what a Tracker produced ---------------------------------------------------------------
-
-
-def _field(obj: Any, name: str, default: Any = None) -> Any:
-    if isinstance(obj, dict):
-        return obj.get(name, default)
-    return getattr(obj, name, default)
-
-
-def _hist_slice(trk: Any, a: int, b: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Epochs ``a:b`` of a Tracker's history: t (N,), p_n (N, 3), P_pp (N, 3, 3) (only that slice is
-    converted: a live engine polls every tick)."""
-    h = trk.history_slice(a, b, ("t", "p_n", "P_pp"))
-    return h["t"], h["p_n"], h["P_pp"]
-
-
-def _update_row(u: Any) -> UpdateRow:
-    dof = _field(u, "dof")
-    if dof is None:
-        innov = _field(u, "innovation")
-        dof = int(np.size(innov)) if innov is not None else 0
-    nis = _field(u, "nis")
-    z = _field(u, "z")
-    return UpdateRow(t=float(_field(u, "t")), kind=str(_field(u, "kind")),
-                     nis=float("nan") if nis is None else float(nis), dof=int(dof),
-                     accepted=bool(_field(u, "accepted", True)),
-                     z=None if z is None else np.asarray(z, dtype=float).ravel())
-
-
-def _event_row(e: Any) -> tuple[float, str, str]:
-    if isinstance(e, tuple | list):
-        t, text = e[0], e[1]
-        level = e[2] if len(e) > 2 else "INFO"
-    else:
-        t, text = _field(e, "t"), _field(e, "text", None) or _field(e, "message", str(e))
-        level = _field(e, "level", "INFO") or "INFO"
-    return float(t), str(text), str(level).upper()
-
-
-def _filter_worker(conn: Any, tracker: Any, steps: list[float]) -> None:
-    """Body of a forked filter worker (see :meth:`ReplayEngine._prefilter`): advance, send back."""
-    try:
-        for t in steps:
-            tracker.advance_to(t)
-        conn.send_bytes(pickle.dumps(("ok", tracker), protocol=pickle.HIGHEST_PROTOCOL))
-    except BaseException:  # noqa: BLE001 - reported to the parent, which raises
-        conn.send_bytes(pickle.dumps(("error", traceback.format_exc())))
-    finally:
-        conn.close()
-
-
-# --- per-run bookkeeping ---------------------------------------------------------------------------
-
-
-@dataclass
-class _Run:
-    spec: RunSpec
-    tracker: Any
-    switches: dict[str, Any]
-    result: RunResult = field(default_factory=RunResult)
-    n_hist: int = 0
-    n_upd: int = 0
-    n_evt: int = 0
-    score: tuple[tuple[Any, ...], float, Any] | None = None  # (key, wall time, RunScore) of the last status
-
-
-@dataclass
-class _Snapshot:
-    t: float
-    states: dict[str, Any]
-    cursors: dict[str, tuple[int, int, int]]
-
-
 class ReplayEngine:
     """Steps named Trackers over one recording side by side and logs them to Rerun.
 
@@ -280,10 +166,10 @@ class ReplayEngine:
 
     # -- construction / reset
     def _reset(self) -> None:
-        self._runs: dict[str, _Run] = {}
+        self._runs: dict[str, RunState] = {}
         for spec in self.specs:
             trk = self._make_tracker(spec)
-            run = _Run(spec=spec, tracker=trk, switches=self._initial_switches(spec))
+            run = RunState(spec=spec, tracker=trk, switches=self._initial_switches(spec))
             self._runs[spec.name] = run
             for name, value in self._desired[spec.name].items():
                 self._apply_switch(run, name, value)
@@ -291,7 +177,7 @@ class ReplayEngine:
                 self._apply_switch(run, OUTAGE_SWITCH, True)
         self.t = self.t_start
         self._prefiltered = False  # trackers already at the end (parallel run_to_end): no snapshots
-        self._snapshots: list[_Snapshot] = []
+        self._snapshots: list[Snapshot] = []
         self._new_generation()
         self._take_snapshot()
 
@@ -299,9 +185,9 @@ class ReplayEngine:
         c = spec.config
         updates, scales = live_switches()
         # a config without a field: GNSS updates on, the others off, no R scaling
-        out: dict[str, Any] = {n: bool(_field(c, n, n == "gnss")) for n in updates}
-        out.update({n: float(_field(c, n, 1.0)) for n in scales})
-        out.update({n: str(_field(c, n, choices[0])) for n, choices in choice_switches().items()})
+        out: dict[str, Any] = {n: bool(field_of(c, n, n == "gnss")) for n in updates}
+        out.update({n: float(field_of(c, n, 1.0)) for n in scales})
+        out.update({n: str(field_of(c, n, choices[0])) for n, choices in choice_switches().items()})
         out[OUTAGE_SWITCH] = False
         return out
 
@@ -351,13 +237,13 @@ class ReplayEngine:
         for name, run in self._runs.items():
             trk = run.tracker
             n = trk.n_epochs
-            t, p, P = _hist_slice(trk, run.n_hist, n)
+            t, p, P = hist_slice(trk, run.n_hist, n)
             run.n_hist = n
             ups = trk.updates
-            new_u = [_update_row(u) for u in ups[run.n_upd:]]
+            new_u = [update_row(u) for u in ups[run.n_upd:]]
             run.n_upd = len(ups)
             evs = trk.events
-            new_e = [_event_row(e) for e in evs[run.n_evt:]]
+            new_e = [event_row(e) for e in evs[run.n_evt:]]
             run.n_evt = len(evs)
             r = run.result
             if t.size:
@@ -392,7 +278,7 @@ class ReplayEngine:
     def _log_updates(self, name: str, rows: list[UpdateRow]) -> None:
         assert self.logger is not None
         z = None
-        mode = _field(self._runs[name].tracker, "switches", {}).get("wminet_mode", "absolute")
+        mode = field_of(self._runs[name].tracker, "switches", {}).get("wminet_mode", "absolute")
         # absolute WMINet updates measure a position (draw it); relative ones a displacement (do not)
         if mode == "absolute" and any(u.kind == "wminet" and u.z is not None and u.z.size in (2, 3)
                                       for u in rows):
@@ -421,7 +307,7 @@ class ReplayEngine:
         return np.hypot(e[:, 0], e[:, 1])
 
     def _take_snapshot(self) -> None:
-        self._snapshots.append(_Snapshot(
+        self._snapshots.append(Snapshot(
             t=self.t,
             states={n: r.tracker.snapshot() for n, r in self._runs.items()},
             cursors={n: (r.n_hist, r.n_upd, r.n_evt) for n, r in self._runs.items()},
@@ -464,7 +350,7 @@ class ReplayEngine:
             lg.log_events(np.array([e[0] for e in evs]), [e[1] for e in evs], [e[2] for e in evs])
 
     # -- controls (engine thread only)
-    def _apply_switch(self, run: _Run, name: str, value: Any) -> None:
+    def _apply_switch(self, run: RunState, name: str, value: Any) -> None:
         """Set a switch on one run's Tracker (it records the change as an event at its current time)."""
         if name not in switch_names():
             raise ValueError(f"unknown switch {name!r}; known: {', '.join(switch_names())}")
@@ -568,52 +454,15 @@ class ReplayEngine:
         :class:`RuntimeError` naming the run. Workers never log: the parent owns every sink, and logs the
         recording's own streams while they run.
         """
-        ctx = mp.get_context("fork")
         steps = [t for t, _ in self._steps(self.t, self.t_end)]
         # the first stop here, in the parent (same stop, same results): on a fresh machine this compiles
         # the filter's kernels once, before the fork, instead of once per worker
         for run in self._runs.values():
             run.tracker.advance_to(steps[0])
         steps = steps[1:]
-        pending = list(self._runs)
-        n_par = self._n_workers()
-        active: dict[Any, tuple[str, Any]] = {}  # receiving pipe end -> (run, process)
-        done: dict[str, Any] = {}
-        logged = False
-        try:
-            while pending or active:
-                while pending and len(active) < n_par:
-                    name = pending.pop(0)
-                    recv, send = ctx.Pipe(duplex=False)
-                    proc = ctx.Process(target=_filter_worker, args=(send, self._runs[name].tracker, steps),
-                                       name=f"wekf-filter-{name}", daemon=True)
-                    proc.start()
-                    send.close()
-                    active[recv] = (name, proc)
-                if not logged and self.logger is not None:
-                    self.logger.log_recording(self.t_end)  # IMU signals, truth, GNSS, meanwhile
-                    logged = True
-                for recv in mp_connection.wait(list(active)):
-                    name, proc = active.pop(recv)
-                    try:
-                        payload = recv.recv_bytes()
-                    except EOFError:
-                        proc.join()
-                        raise RuntimeError(f"filter worker for run {name!r} died (exit code "
-                                           f"{proc.exitcode})") from None
-                    finally:
-                        recv.close()
-                    proc.join(timeout=5.0)
-                    status, body = pickle.loads(payload)
-                    if status != "ok":
-                        raise RuntimeError(f"filter worker for run {name!r} failed:\n{body}")
-                    done[name] = body
-        finally:
-            for recv, (_, proc) in active.items():  # after an error: stop the others
-                recv.close()
-                if proc.is_alive():
-                    proc.kill()
-                proc.join()
+        logger = self.logger
+        done = filter_in_workers({n: r.tracker for n, r in self._runs.items()}, steps, self._n_workers(),
+                                 meanwhile=(lambda: logger.log_recording(self.t_end)) if logger else None)
         for name, trk in done.items():
             trk.reattach(self.recording)  # pickled without it (Tracker.__getstate__)
             self._runs[name].tracker = trk

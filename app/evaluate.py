@@ -915,9 +915,10 @@ def plot_error_figure(result: EvalResult, recording: str, path: str | Path) -> P
 
 def write_error_rrd(result: EvalResult, case: Case, path: str | Path) -> Any:
     """The same seed-0 series in an ``.rrd``: recording streams, every variant's track, covariance and
-    horizontal error against truth (the app's entity layout, :mod:`app.rerun_log`)."""
+    horizontal error against truth (the app's entity layout, :mod:`app.rerun_paths`)."""
     from app.export import write_rrd
-    from app.rerun_log import RerunLogger, blueprint
+    from app.rerun_blueprint import blueprint
+    from app.rerun_log import RerunLogger
 
     runs = series_runs(result, case.name)
     names = tuple(r.variant for r in runs)

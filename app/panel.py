@@ -19,13 +19,14 @@ import math
 import threading
 from typing import Any
 
-from .engine import EngineStatus, ReplayEngine, choice_switches, live_switches
+from .engine import EngineStatus, ReplayEngine
+from .engine_switches import choice_switches, live_switches
 
 log = logging.getLogger(__name__)
 
 SPEEDS: dict[str, float] = {"x0.5": 0.5, "x1": 1.0, "x2": 2.0, "x5": 5.0, "x10": 10.0, "x50": 50.0,
                             "as fast as possible": math.inf}
-#: How the panel names a measurement kind (an update switch of :func:`app.engine.live_switches`).
+#: How the panel names a measurement kind (an update switch of :func:`app.engine_switches.live_switches`).
 KIND_LABELS: dict[str, str] = {"gnss": "GNSS", "wminet": "WMINet"}
 PANEL_WIDTH_PX = 420
 """Width of the control column docked at the right of the top-down view."""
@@ -40,7 +41,7 @@ def multiple_label(k: float) -> str:
 def run_measurements(config: Any) -> tuple[str, ...]:
     """The live-switchable measurement kinds a run's TrackerConfig uses (``gnss``, ``wminet``)."""
     return tuple(k for k in live_switches()[0] if bool(getattr(config, k, False)))
-#: How the panel names a choice switch (:func:`app.engine.choice_switches`).
+#: How the panel names a choice switch (:func:`app.engine_switches.choice_switches`).
 CHOICE_LABELS: dict[str, str] = {"wminet_mode": "WMINet update", "wminet_anchor": "WMINet anchor"}
 
 
@@ -57,8 +58,8 @@ def label(run: str, what: str) -> str:
 
 
 def legend(runs: tuple[str, ...]) -> str:
-    """Markdown naming the colours of the top-down view (:mod:`app.rerun_log`'s palette)."""
-    from .rerun_log import run_color
+    """Markdown naming the colours of the top-down view (:mod:`app.rerun_paths`'s palette)."""
+    from .rerun_paths import run_color
 
     names = {(30, 30, 30): "black", (230, 120, 20): "orange", (30, 110, 230): "blue", (200, 30, 40): "red",
              (120, 80, 200): "purple", (20, 160, 160): "teal"}

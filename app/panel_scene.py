@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from .rerun_log import GNSS_COLOR, GT_COLOR, WMINET_COLOR, ellipse_points, run_color
+from .rerun_paths import GNSS_COLOR, GT_COLOR, WMINET_COLOR, ellipse_points, run_color
 
 MERGE_EVERY = 40
 """Chunks of one series before they are replaced by one node."""

@@ -1,14 +1,12 @@
-"""The Rerun entity layout of wekf, its default blueprint, and bulk logging through ``send_columns``.
+"""Bulk logging of wekf's recording and runs into Rerun through ``send_columns``.
 
-The layout is designed once here and documented in ``docs/rerun-layout.md``. Every time-varying row
-is on the one timeline ``"time"`` (a duration: seconds of recording time). Logging is incremental:
+The entity layout is in :mod:`app.rerun_paths` (documented in ``docs/rerun-layout.md``), the default
+blueprint in :mod:`app.rerun_blueprint`. Every time-varying row is on the one timeline ``"time"`` (a
+duration: seconds of recording time). Logging is incremental:
 :class:`RerunLogger` appends the rows of a time slice, so the same code serves the headless replay
 (one slice: the whole recording) and live streaming (many small slices). Every call goes through
 ``send_columns`` on an explicit :class:`rerun.RecordingStream` -- there is no per-sample ``log`` and
 no reliance on the thread-local time context.
-
-Pure helpers (:func:`ellipse_points`, :func:`segment_bounds`, :func:`chi2_bound`) have no side
-effects and are tested on their own.
 """
 
 from __future__ import annotations
@@ -23,131 +21,37 @@ import numpy as np
 from recordings.conventions import enu_to_geodetic
 from recordings.model import Recording
 
+from .rerun_paths import (
+    EVENTS,
+    GNSS_COLOR,
+    GNSS_POINTS,
+    GT_COLOR,
+    GT_TRACK,
+    MAP_GNSS,
+    MAP_GT,
+    TIMELINE,
+    WMINET_COLOR,
+    WORLD,
+    chi2_bound,
+    decimate_times,
+    ellipse_points,
+    flat,
+    imu_acc,
+    imu_gyro,
+    map_run,
+    piece_indices,
+    run_color,
+    run_cov,
+    run_error,
+    run_nis,
+    run_nis_bound,
+    run_position,
+    run_track,
+    run_wminet,
+    segment_bounds,
+)
+
 log = logging.getLogger(__name__)
-
-TIMELINE = "time"
-
-# --- entity paths (see docs/rerun-layout.md) -------------------------------------------------------
-WORLD = "world"
-GT_TRACK = "world/gt"
-GNSS_POINTS = "world/gnss"
-MAP = "map"
-MAP_GT = "map/gt"
-MAP_GNSS = "map/gnss"
-EVENTS = "events"
-
-
-def run_track(run: str) -> str:
-    return f"world/runs/{run}/track"
-
-
-def run_position(run: str) -> str:
-    return f"world/runs/{run}/position"
-
-
-def run_cov(run: str) -> str:
-    return f"world/runs/{run}/cov"
-
-
-def run_wminet(run: str) -> str:
-    return f"world/runs/{run}/wminet"
-
-
-def map_run(run: str) -> str:
-    return f"map/runs/{run}"
-
-
-def run_error(run: str) -> str:
-    return f"errors/{run}"
-
-
-def run_nis(run: str, kind: str) -> str:
-    return f"nis/{run}/{kind}"
-
-
-def run_nis_bound(run: str, kind: str) -> str:
-    return f"nis/{run}/{kind}_bound95"
-
-
-def imu_acc(imu_id: str) -> str:
-    return f"imu/{imu_id}/acc"
-
-
-def imu_gyro(imu_id: str) -> str:
-    return f"imu/{imu_id}/gyro"
-
-
-# Colours: GT black-ish, GNSS green, WMINet magenta, runs from a palette in order.
-GT_COLOR = (30, 30, 30)
-GNSS_COLOR = (40, 170, 60)
-WMINET_COLOR = (200, 60, 200)
-RUN_PALETTE = ((230, 120, 20), (30, 110, 230), (200, 30, 40), (120, 80, 200), (20, 160, 160))
-
-
-def run_color(index: int) -> tuple[int, int, int]:
-    return RUN_PALETTE[index % len(RUN_PALETTE)]
-
-
-# --- pure helpers ----------------------------------------------------------------------------------
-
-
-def ellipse_points(center_en: np.ndarray, P_en: np.ndarray, k_sigma: float, n: int = 36) -> np.ndarray:
-    """Closed k-sigma ellipses of 2x2 covariances, as polylines.
-
-    ``center_en`` (M, 2), ``P_en`` (M, 2, 2) symmetric PSD -> (M, n + 1, 2) points (first == last).
-    The principal axes come from the eigen-decomposition, so correlated (rotated) covariances are
-    drawn correctly, which ``Ellipses2D`` cannot do.
-    """
-    center_en = np.asarray(center_en, dtype=float).reshape(-1, 2)
-    P = np.asarray(P_en, dtype=float).reshape(-1, 2, 2)
-    P = 0.5 * (P + np.swapaxes(P, -1, -2))
-    w, V = np.linalg.eigh(P)  # (M, 2), (M, 2, 2); columns of V are the axes
-    radii = k_sigma * np.sqrt(np.clip(w, 0.0, None))  # (M, 2)
-    ang = np.linspace(0.0, 2.0 * np.pi, n + 1)
-    unit = np.stack([np.cos(ang), np.sin(ang)], axis=-1)  # (n+1, 2)
-    scaled = unit[None, :, :] * radii[:, None, :]  # (M, n+1, 2)
-    pts = scaled @ np.swapaxes(V, -1, -2) + center_en[:, None, :]  # rows: V @ scaled point
-    pts[:, -1] = pts[:, 0]
-    return pts
-
-
-def flat(p_n: np.ndarray) -> np.ndarray:
-    """Positions projected onto the horizontal plane (E, N, 0): the top-down view shows no height."""
-    out = np.array(p_n, dtype=float, copy=True).reshape(-1, 3)
-    out[:, 2] = 0.0
-    return out
-
-
-def segment_bounds(t: np.ndarray, seg_dt: float) -> np.ndarray:
-    """Indices splitting a sorted time vector into pieces of at most ``seg_dt`` seconds of span.
-
-    Returns ``ends`` (K,) such that piece j is ``[ends[j-1], ends[j])`` with ``ends[-1] == len(t)``;
-    pieces break where ``floor(t / seg_dt)`` changes. Empty input -> empty array.
-    """
-    t = np.asarray(t, dtype=float)
-    if t.size == 0:
-        return np.zeros(0, dtype=np.int64)
-    bucket = np.floor(t / seg_dt).astype(np.int64)
-    breaks = np.flatnonzero(np.diff(bucket)) + 1
-    return np.concatenate([breaks, [t.size]]).astype(np.int64)
-
-
-def chi2_bound(dof: int, prob: float = 0.95) -> float:
-    """The ``prob`` quantile of the chi-square distribution with ``dof`` degrees of freedom."""
-    from scipy.stats import chi2
-
-    return float(chi2.ppf(prob, dof))
-
-
-def decimate_times(t: np.ndarray, rate_hz: float, last_t: float) -> np.ndarray:
-    """Indices of samples that start a new ``1/rate_hz`` bucket after time ``last_t``."""
-    t = np.asarray(t, dtype=float)
-    if t.size == 0 or rate_hz <= 0:
-        return np.zeros(0, dtype=np.int64)
-    b = np.floor(t * rate_hz)
-    prev = np.concatenate([[np.floor(last_t * rate_hz) if np.isfinite(last_t) else -np.inf], b[:-1]])
-    return np.flatnonzero(b != prev).astype(np.int64)
-
 
 # --- arrow fast paths ------------------------------------------------------------------------------
 # Many strips per batch: building the arrow list array from one flat point array and its offsets costs
@@ -174,26 +78,6 @@ def _list_array(points: np.ndarray, offsets: np.ndarray, list_type: Any, dtype: 
     pts = np.ascontiguousarray(points, dtype=dtype)
     inner = pa.FixedSizeListArray.from_arrays(pa.array(pts.reshape(-1)), type=list_type.value_type)
     return pa.ListArray.from_arrays(pa.array(np.asarray(offsets, dtype=np.int32)), inner, type=list_type)
-
-
-def piece_indices(ends: np.ndarray, has_prev: bool) -> tuple[np.ndarray, np.ndarray]:
-    """Point indices and offsets of track pieces that join up.
-
-    Points are indexed in ``Q = [prev, p0, p1, ...]`` if ``has_prev`` else ``Q = [p0, p1, ...]``.
-    Piece j covers samples ``[ends[j-1], ends[j])`` and starts with the sample (or ``prev``) before it,
-    so consecutive pieces share their joint. Returns ``(idx, offsets)``: piece j is
-    ``Q[idx[offsets[j]:offsets[j+1]]]``.
-    """
-    ends = np.asarray(ends, dtype=np.int64)
-    a = np.concatenate([[0], ends[:-1]])
-    if has_prev:
-        starts, stops = a, ends + 1
-    else:
-        starts, stops = np.maximum(a - 1, 0), ends
-    lengths = stops - starts
-    offsets = np.concatenate([[0], np.cumsum(lengths)])
-    idx = np.arange(offsets[-1]) + np.repeat(starts - offsets[:-1], lengths)
-    return idx, offsets
 
 
 # --- the logger ------------------------------------------------------------------------------------
@@ -600,121 +484,3 @@ class RerunLogger:
         import rerun as rr
 
         self._send(EVENTS, t, rr.TextLog.columns(text=text, level=level))
-
-
-# --- blueprint -------------------------------------------------------------------------------------
-
-
-NIS_AXIS_MAX = 25.0
-"""Top of the NIS plot's initial range (three times the 95 % chi-square bound of a 3-dof update)."""
-
-
-def error_axis_m(recording: Recording) -> float:
-    """Top of the error plot's initial range [m]: five times the GNSS fixes' median horizontal 1-sigma
-    (10 m without it), at least 1 m; a diverged run leaves the others readable (zoom out to see it)."""
-    g = recording.gnss
-    std = None if g is None else g.std_n
-    if std is None or not len(std):
-        return 10.0
-    sigma_h = float(np.median(np.hypot(std[:, 0], std[:, 1]) / np.sqrt(2.0)))
-    return max(1.0, 5.0 * sigma_h) if np.isfinite(sigma_h) else 10.0
-
-
-def scene_bounds(recording: Recording) -> tuple[np.ndarray, float]:
-    """Centre (E, N) and half-extent [m] of the horizontal scene (truth, else GNSS)."""
-    pts = []
-    if recording.truth is not None and len(recording.truth):
-        pts.append(recording.truth.p_n[:, :2])
-    if recording.gnss is not None and len(recording.gnss):
-        pts.append(recording.gnss.p_n[:, :2])
-    if not pts:
-        return np.zeros(2), 10.0
-    allp = np.concatenate(pts)
-    lo, hi = allp.min(axis=0), allp.max(axis=0)
-    return 0.5 * (lo + hi), float(max(0.5 * np.max(hi - lo), 5.0))
-
-
-def blueprint(recording: Recording, runs: tuple[str, ...], live: bool = False,
-              live_window_s: float = 20.0, live_history_s: float | None = 120.0) -> Any:
-    """The default layout: top-down view (and map, as a tab) left; errors, NIS, IMU tabs, events right.
-
-    ``live`` (``wekf serve``): the time panel follows the newest data (a viewer opened mid-session
-    would otherwise play from the start), the IMU plots scroll over the last ``live_window_s``
-    seconds, and the top-down view, the map, the error and the NIS plots show the last
-    ``live_history_s`` seconds (``None``: everything since the start; the viewer's time-range setting
-    of a view widens it). Why: everything drawn since the start makes each frame of a
-    software-rendered web viewer slower as the session goes on, while a bounded trail keeps the frame
-    time flat (docs/results/design-timings.md), and a slower viewer ingests less of the live stream
-    per second (see :class:`RerunLogger`) until it falls behind for good. The ``.rrd`` of
-    ``wekf replay`` shows the whole history.
-    """
-    import rerun.blueprint as rrb
-
-    center, half = scene_bounds(recording)
-
-    def trailing(seconds: float) -> Any:
-        return rrb.VisibleTimeRanges(
-            timeline=TIMELINE, start=rrb.TimeRangeBoundary.cursor_relative(seconds=-seconds),
-            end=rrb.TimeRangeBoundary.cursor_relative())
-
-    up_to_cursor = rrb.VisibleTimeRanges(
-        timeline=TIMELINE, start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative()
-    )
-    history = trailing(live_history_s) if live and live_history_s is not None else up_to_cursor
-    latest = rrb.VisibleTimeRanges(
-        timeline=TIMELINE, start=rrb.TimeRangeBoundary.cursor_relative(),
-        end=rrb.TimeRangeBoundary.cursor_relative()
-    )
-    # Tracks and fixes accumulate up to the time cursor; the ellipse and the marker show the latest row.
-    overrides: dict[str, Any] = {f"/{run_cov(r)}": [latest] for r in runs}
-    overrides.update({f"/{run_position(r)}": [latest] for r in runs})
-    eye = rrb.EyeControls3D(
-        position=[float(center[0]), float(center[1]) - 0.01 * half, 1.9 * half],
-        look_target=[float(center[0]), float(center[1]), 0.0],
-        eye_up=[0.0, 1.0, 0.0],
-    )
-    world = rrb.Spatial3DView(origin=WORLD, name="top-down (E, N)", time_ranges=history,
-                              overrides=overrides, eye_controls=eye)
-    left: list[Any] = [world]
-    if recording.origin is not None:
-        # MapView has no view-wide time range: give each accumulating entity its own.
-        map_over: dict[str, Any] = {f"/{p}": [history] for p in (MAP_GT, MAP_GNSS)}
-        map_over.update({f"/{map_run(r)}": [history] for r in runs})
-        left.append(rrb.MapView(origin=MAP, name="map (no tiles offline)", overrides=map_over))
-    imu_range = {"time_ranges": trailing(live_window_s)} if live else {}
-    plot_range = {"time_ranges": history} if live and live_history_s is not None else {}
-    # legends in a corner (the error and NIS plots: which run is which) or off (the IMU plots: x/y/z)
-    corner = rrb.PlotLegend(corner="righttop")
-    no_legend = rrb.PlotLegend(visible=False)
-    imu_views = [
-        rrb.Vertical(
-            rrb.TimeSeriesView(origin=f"imu/{i}/acc", name=f"{i} specific force", plot_legend=no_legend,
-                               **imu_range),
-            rrb.TimeSeriesView(origin=f"imu/{i}/gyro", name=f"{i} angular rate", plot_legend=no_legend,
-                               **imu_range),
-            name=f"IMU {i}",
-        )
-        for i in recording.imus
-    ]
-    left_view = rrb.Tabs(*left, name="world") if len(left) > 1 else left[0]
-    # GNSS and WMINet NIS of every run; the bounds depend only on the dof: shown once
-    kinds = ("gnss", "wminet", "wminet_rel")
-    nis_contents = [f"+ /{run_nis(r, k)}" for r in runs for k in kinds]
-    nis_contents += [f"+ /{run_nis_bound(runs[0], k)}" for k in kinds] if runs else []
-    right = rrb.Vertical(
-        rrb.TimeSeriesView(origin="errors", name="horizontal position error vs GT [m]", plot_legend=corner,
-                           axis_y=rrb.ScalarAxis(range=(0.0, error_axis_m(recording)), zoom_lock=False),
-                           **plot_range),
-        rrb.TimeSeriesView(origin="nis", name="NIS of GNSS / WMINet updates, χ² 95% bound",
-                           contents=nis_contents, plot_legend=corner,
-                           axis_y=rrb.ScalarAxis(range=(0.0, NIS_AXIS_MAX), zoom_lock=False), **plot_range),
-        rrb.Tabs(*imu_views, name="wheel IMUs") if imu_views else rrb.TextLogView(origin=EVENTS),
-        rrb.TextLogView(origin=EVENTS, name="events"),
-    )
-    return rrb.Blueprint(
-        rrb.Horizontal(left_view, right, column_shares=[3, 2]),
-        rrb.BlueprintPanel(state="collapsed"),
-        rrb.SelectionPanel(state="collapsed"),
-        rrb.TimePanel(state="collapsed", **({"play_state": "following"} if live else {})),
-        collapse_panels=False,
-    )

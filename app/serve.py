@@ -37,7 +37,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from .engine import EngineConfig, ReplayEngine
-from .rerun_log import blueprint
+from .rerun_blueprint import blueprint
 
 log = logging.getLogger(__name__)
 
@@ -161,7 +161,7 @@ class ServeConfig:
     speed: float = 1.0
     memory_limit: str = "1GiB"
     # seconds of history the live top-down view, map, error and NIS plots show (None: all; see
-    # app.rerun_log.blueprint: a software-rendered viewer slows down as drawn history accumulates)
+    # app.rerun_blueprint.blueprint: a software-rendered viewer slows down as drawn history accumulates)
     history_s: float | None = 120.0
 
     def __post_init__(self) -> None:

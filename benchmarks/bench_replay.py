@@ -112,7 +112,7 @@ def bench_breakdown(rec, ck: Path, heading: str, t_end: float | None = None) -> 
 
     from app.engine import EngineConfig
     from app.export import write_rrd
-    from app.rerun_log import blueprint
+    from app.rerun_blueprint import blueprint
     from app.sources import build_session
 
     args = ap.Namespace(recording=None, runs="ekf,wekf", imu=None, checkpoint=str(ck), gnss_r_scale=1.0,

@@ -157,9 +157,9 @@ def changed(a: np.ndarray, b: np.ndarray) -> int:
 def events_clip(width: int, height: int) -> tuple[int, int, int, int]:
     """The table body of the ``events`` view in the default blueprint (bottom of the right column).
 
-    Layout of ``app.rerun_log.blueprint`` with the blueprint/selection/time panels collapsed: a ~36 px top
-    bar and a ~28 px time bar; the right column (2/5 of the width) holds four views of equal height, the
-    events view last; its title bar and the table's header take ~40 px.
+    Layout of ``app.rerun_blueprint.blueprint`` with the blueprint/selection/time panels collapsed: a
+    ~36 px top bar and a ~28 px time bar; the right column (2/5 of the width) holds four views of equal
+    height, the events view last; its title bar and the table's header take ~40 px.
     """
     body = height - 64
     x0, x1 = int(0.6 * width) + 8, width - 8

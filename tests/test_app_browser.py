@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from test_app_fixtures import short_session
 
-from app.rerun_log import RUN_PALETTE
+from app.rerun_paths import RUN_PALETTE
 from app.serve import LiveServer, ServeConfig, free_port
 
 CHROMIUM = "/usr/bin/chromium"

@@ -1,48 +1,15 @@
-"""The Rerun layout: ellipse geometry, segmenting, and what a logged file holds when read back."""
+"""The Rerun logger: what a logged file holds when read back, deferring and holding rows."""
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pyarrow as pa
-import pytest
 from rerun.chunk import RrdReader
 from test_app_fixtures import tiny_recording
 
+from app import rerun_blueprint as B
 from app import rerun_log as L
 from app.export import write_rrd
-
-
-def test_ellipse_points_rotated_covariance():
-    ang = np.deg2rad(30.0)
-    R = np.array([[np.cos(ang), -np.sin(ang)], [np.sin(ang), np.cos(ang)]])
-    P = R @ np.diag([4.0, 0.25]) @ R.T  # sigma 2 m along 30 deg, 0.5 m across
-    pts = L.ellipse_points(np.array([[10.0, -5.0]]), P[None], k_sigma=3.0, n=360)[0]
-    assert np.allclose(pts[0], pts[-1])
-    d = pts - [10.0, -5.0]
-    # every point satisfies d^T P^-1 d = k^2
-    m = np.einsum("ni,ij,nj->n", d, np.linalg.inv(P), d)
-    assert np.allclose(m, 9.0, atol=1e-9)
-    far = d[np.argmax(np.hypot(d[:, 0], d[:, 1]))]
-    assert np.isclose(np.hypot(*far), 6.0, atol=1e-3)
-    assert np.isclose(abs(np.cos(np.arctan2(far[1], far[0]) - ang)), 1.0, atol=1e-4)
-
-
-def test_segment_bounds_and_decimation():
-    t = np.arange(0.0, 3.0, 0.25)
-    ends = L.segment_bounds(t, 1.0)
-    assert ends.tolist() == [4, 8, 12]
-    assert L.segment_bounds(np.zeros(0), 1.0).size == 0
-    idx = L.decimate_times(np.arange(0.0, 1.0, 0.01), 5.0, -np.inf)
-    assert idx.tolist() == [0, 20, 40, 60, 80]
-    # continuing after t=0.5 does not repeat the 0.4 bucket
-    assert L.decimate_times(np.array([0.55, 0.61, 0.79, 0.81]), 5.0, 0.5).tolist() == [1, 3]
-
-
-def test_chi2_bound_known_values():
-    assert np.isclose(L.chi2_bound(2), 5.991, atol=1e-3)
-    assert np.isclose(L.chi2_bound(3), 7.815, atol=1e-3)
 
 
 def _read(path, entity, component):
@@ -74,7 +41,7 @@ def test_incremental_logging_reads_back(tmp_path):
             lg.log_run("ekf", t[a:b], p[a:b], P[a:b])
         lg.log_recording(R.t_end)
 
-    s = write_rrd(tmp_path / "x.rrd", fill, blueprint=L.blueprint(R, runs))
+    s = write_rrd(tmp_path / "x.rrd", fill, blueprint=B.blueprint(R, runs))
     assert s.rows["/imu/RL/acc"] == len(R.imus["RL"])
     assert s.rows["/world/gnss"] == len(R.gnss)
     assert s.rows["/errors/ekf"] == t.size
@@ -94,17 +61,6 @@ def test_incremental_logging_reads_back(tmp_path):
     assert np.isclose(e0[:, 0].max() - e0[:, 0].min(), 6.0, atol=1e-3)
     # map layer present because the recording has an origin
     assert s.rows["/map/gnss"] == len(R.gnss)
-
-
-def test_piece_indices_share_joints():
-    ends = np.array([3, 5, 9])
-    idx, off = L.piece_indices(ends, has_prev=False)
-    pieces = [idx[off[j]:off[j + 1]].tolist() for j in range(3)]
-    assert pieces == [[0, 1, 2], [2, 3, 4], [4, 5, 6, 7, 8]]
-    # with the previous slice's last point prepended (index 0), sample i is at index i + 1
-    idx, off = L.piece_indices(ends, has_prev=True)
-    pieces = [idx[off[j]:off[j + 1]].tolist() for j in range(3)]
-    assert pieces == [[0, 1, 2, 3], [3, 4, 5], [5, 6, 7, 8, 9]]
 
 
 class _CountingStream:
@@ -214,62 +170,3 @@ def test_deferred_file_equals_immediate_file(tmp_path):
         a, b = joined
         keep = np.concatenate([[True], np.any(np.diff(b, axis=0) != 0, axis=1)])  # drop extra joints
         assert np.array_equal(a, b[keep]), ent
-
-
-def test_live_blueprint_follows_and_scrolls_the_imu_plots():
-    from recordings.default import default_recording
-
-    rec = default_recording()
-
-    def imu_views(bp):
-        tabs = bp.root_container.contents[1].contents[2]  # right column: errors, NIS, IMU tabs, events
-        return [v for tab in tabs.contents for v in tab.contents]
-
-    live = L.blueprint(rec, ("ekf", "wekf"), live=True)
-    assert str(live.time_panel.play_state).lower().endswith("following")
-    views = imu_views(live)
-    assert len(views) == 2 * len(rec.imus)
-    assert all("VisibleTimeRanges" in (v.properties or {}) for v in views)
-    file_bp = L.blueprint(rec, ("ekf", "wekf"))
-    assert file_bp.time_panel.play_state is None
-    assert not any("VisibleTimeRanges" in (v.properties or {}) for v in imu_views(file_bp))
-
-    # live, the top-down view, the error and the NIS plots show the last 120 s (a software-rendered
-    # viewer gets slower with everything drawn since the start); the file, and history_s=None, all of it
-    def start_s(view):  # the start boundary relative to the cursor [s]; -inf when infinite
-        rng = view.properties["VisibleTimeRanges"].ranges.as_arrow_array().to_pylist()
-        start = rng[0]["range"]["start"]
-        return -math.inf if start is None else start / 1e9
-
-    def history_views(bp):
-        world = bp.root_container.contents[0].contents[0]  # left: tabs of top-down and map
-        return [world, *bp.root_container.contents[1].contents[:2]]
-
-    assert [start_s(v) for v in history_views(live)] == [-120.0] * 3
-    full = L.blueprint(rec, ("ekf", "wekf"), live=True, live_history_s=None)
-    for bp in (file_bp, full):
-        world, errors, nis = history_views(bp)
-        assert start_s(world) == -math.inf  # everything up to the cursor
-        assert "VisibleTimeRanges" not in {**(errors.properties or {}), **(nis.properties or {})}
-
-
-def test_blueprint_plot_legends_and_error_axis():
-    """Error and NIS legends sit in a corner, the IMU plots have none; the error axis starts at five
-    GNSS sigmas (a diverged run does not squash the others); live IMU plots are decimated to ~30 Hz."""
-    from recordings.default import default_recording
-
-    rec = default_recording()
-    assert L.error_axis_m(rec) == pytest.approx(5 * 2.5)  # the default's GNSS: 2.5 m per axis
-    assert L.live_imu_decimation(rec) == 4  # 120 Hz -> 30 Hz
-    bp = L.blueprint(rec, ("ekf", "wekf"))
-    errors, nis, imu_tabs = bp.root_container.contents[1].contents[:3]
-
-    def prop(view, archetype, field):
-        return getattr(view.properties[archetype], field).as_arrow_array().to_pylist()
-
-    assert prop(errors, "ScalarAxis", "range") == [[0.0, 12.5]]
-    assert prop(nis, "ScalarAxis", "range") == [[0.0, L.NIS_AXIS_MAX]]
-    assert prop(errors, "PlotLegend", "corner") == prop(nis, "PlotLegend", "corner") == [2]  # right top
-    for tab in imu_tabs.contents:
-        for view in tab.contents:
-            assert prop(view, "PlotLegend", "visible") == [False]

@@ -89,7 +89,7 @@ def rrd_trajectories(path: Path) -> list[Trajectory]:
     """Runs and truth read back from an .rrd of ``wekf replay`` (horizontal, identity attitude)."""
     from rerun.chunk import RrdReader
 
-    from app.rerun_log import GT_TRACK
+    from app.rerun_paths import GT_TRACK
 
     prefix, suffix = "/world/runs/", "/position"
     rows: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}

@@ -104,7 +104,8 @@ def check_outages(windows: list[tuple[float, float]], duration: float) -> None:
 def run(args: argparse.Namespace) -> int:
     from app.export import write_rrd
     from app.kernel_cache import announce_compile
-    from app.rerun_log import LayoutConfig, blueprint
+    from app.rerun_blueprint import blueprint
+    from app.rerun_log import LayoutConfig
     from app.sources import build_session, load_recording
 
     t0 = time.perf_counter()

@@ -1,0 +1,141 @@
+"""The default Rerun blueprint of wekf: which view shows which entities, over which time range.
+
+The entity layout it arranges is in :mod:`app.rerun_paths` (documented in ``docs/rerun-layout.md``);
+``wekf replay`` writes it into the ``.rrd`` and ``wekf serve`` sends it with every live recording.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from recordings.model import Recording
+
+from .rerun_paths import (
+    EVENTS,
+    MAP,
+    MAP_GNSS,
+    MAP_GT,
+    TIMELINE,
+    WORLD,
+    map_run,
+    run_cov,
+    run_nis,
+    run_nis_bound,
+    run_position,
+)
+
+NIS_AXIS_MAX = 25.0
+"""Top of the NIS plot's initial range (three times the 95 % chi-square bound of a 3-dof update)."""
+
+
+def error_axis_m(recording: Recording) -> float:
+    """Top of the error plot's initial range [m]: five times the GNSS fixes' median horizontal 1-sigma
+    (10 m without it), at least 1 m; a diverged run leaves the others readable (zoom out to see it)."""
+    g = recording.gnss
+    std = None if g is None else g.std_n
+    if std is None or not len(std):
+        return 10.0
+    sigma_h = float(np.median(np.hypot(std[:, 0], std[:, 1]) / np.sqrt(2.0)))
+    return max(1.0, 5.0 * sigma_h) if np.isfinite(sigma_h) else 10.0
+
+
+def scene_bounds(recording: Recording) -> tuple[np.ndarray, float]:
+    """Centre (E, N) and half-extent [m] of the horizontal scene (truth, else GNSS)."""
+    pts = []
+    if recording.truth is not None and len(recording.truth):
+        pts.append(recording.truth.p_n[:, :2])
+    if recording.gnss is not None and len(recording.gnss):
+        pts.append(recording.gnss.p_n[:, :2])
+    if not pts:
+        return np.zeros(2), 10.0
+    allp = np.concatenate(pts)
+    lo, hi = allp.min(axis=0), allp.max(axis=0)
+    return 0.5 * (lo + hi), float(max(0.5 * np.max(hi - lo), 5.0))
+
+
+def blueprint(recording: Recording, runs: tuple[str, ...], live: bool = False,
+              live_window_s: float = 20.0, live_history_s: float | None = 120.0) -> Any:
+    """The default layout: top-down view (and map, as a tab) left; errors, NIS, IMU tabs, events right.
+
+    ``live`` (``wekf serve``): the time panel follows the newest data (a viewer opened mid-session
+    would otherwise play from the start), the IMU plots scroll over the last ``live_window_s``
+    seconds, and the top-down view, the map, the error and the NIS plots show the last
+    ``live_history_s`` seconds (``None``: everything since the start; the viewer's time-range setting
+    of a view widens it). Why: everything drawn since the start makes each frame of a
+    software-rendered web viewer slower as the session goes on, while a bounded trail keeps the frame
+    time flat (docs/results/design-timings.md), and a slower viewer ingests less of the live stream
+    per second (see :class:`RerunLogger`) until it falls behind for good. The ``.rrd`` of
+    ``wekf replay`` shows the whole history.
+    """
+    import rerun.blueprint as rrb
+
+    center, half = scene_bounds(recording)
+
+    def trailing(seconds: float) -> Any:
+        return rrb.VisibleTimeRanges(
+            timeline=TIMELINE, start=rrb.TimeRangeBoundary.cursor_relative(seconds=-seconds),
+            end=rrb.TimeRangeBoundary.cursor_relative())
+
+    up_to_cursor = rrb.VisibleTimeRanges(
+        timeline=TIMELINE, start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative()
+    )
+    history = trailing(live_history_s) if live and live_history_s is not None else up_to_cursor
+    latest = rrb.VisibleTimeRanges(
+        timeline=TIMELINE, start=rrb.TimeRangeBoundary.cursor_relative(),
+        end=rrb.TimeRangeBoundary.cursor_relative()
+    )
+    # Tracks and fixes accumulate up to the time cursor; the ellipse and the marker show the latest row.
+    overrides: dict[str, Any] = {f"/{run_cov(r)}": [latest] for r in runs}
+    overrides.update({f"/{run_position(r)}": [latest] for r in runs})
+    eye = rrb.EyeControls3D(
+        position=[float(center[0]), float(center[1]) - 0.01 * half, 1.9 * half],
+        look_target=[float(center[0]), float(center[1]), 0.0],
+        eye_up=[0.0, 1.0, 0.0],
+    )
+    world = rrb.Spatial3DView(origin=WORLD, name="top-down (E, N)", time_ranges=history,
+                              overrides=overrides, eye_controls=eye)
+    left: list[Any] = [world]
+    if recording.origin is not None:
+        # MapView has no view-wide time range: give each accumulating entity its own.
+        map_over: dict[str, Any] = {f"/{p}": [history] for p in (MAP_GT, MAP_GNSS)}
+        map_over.update({f"/{map_run(r)}": [history] for r in runs})
+        left.append(rrb.MapView(origin=MAP, name="map (no tiles offline)", overrides=map_over))
+    imu_range = {"time_ranges": trailing(live_window_s)} if live else {}
+    plot_range = {"time_ranges": history} if live and live_history_s is not None else {}
+    # legends in a corner (the error and NIS plots: which run is which) or off (the IMU plots: x/y/z)
+    corner = rrb.PlotLegend(corner="righttop")
+    no_legend = rrb.PlotLegend(visible=False)
+    imu_views = [
+        rrb.Vertical(
+            rrb.TimeSeriesView(origin=f"imu/{i}/acc", name=f"{i} specific force", plot_legend=no_legend,
+                               **imu_range),
+            rrb.TimeSeriesView(origin=f"imu/{i}/gyro", name=f"{i} angular rate", plot_legend=no_legend,
+                               **imu_range),
+            name=f"IMU {i}",
+        )
+        for i in recording.imus
+    ]
+    left_view = rrb.Tabs(*left, name="world") if len(left) > 1 else left[0]
+    # GNSS and WMINet NIS of every run; the bounds depend only on the dof: shown once
+    kinds = ("gnss", "wminet", "wminet_rel")
+    nis_contents = [f"+ /{run_nis(r, k)}" for r in runs for k in kinds]
+    nis_contents += [f"+ /{run_nis_bound(runs[0], k)}" for k in kinds] if runs else []
+    right = rrb.Vertical(
+        rrb.TimeSeriesView(origin="errors", name="horizontal position error vs GT [m]", plot_legend=corner,
+                           axis_y=rrb.ScalarAxis(range=(0.0, error_axis_m(recording)), zoom_lock=False),
+                           **plot_range),
+        rrb.TimeSeriesView(origin="nis", name="NIS of GNSS / WMINet updates, χ² 95% bound",
+                           contents=nis_contents, plot_legend=corner,
+                           axis_y=rrb.ScalarAxis(range=(0.0, NIS_AXIS_MAX), zoom_lock=False), **plot_range),
+        rrb.Tabs(*imu_views, name="wheel IMUs") if imu_views else rrb.TextLogView(origin=EVENTS),
+        rrb.TextLogView(origin=EVENTS, name="events"),
+    )
+    return rrb.Blueprint(
+        rrb.Horizontal(left_view, right, column_shares=[3, 2]),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed", **({"play_state": "following"} if live else {})),
+        collapse_panels=False,
+    )

@@ -1,0 +1,69 @@
+"""The default blueprint: live following, time ranges, legends, axis ranges."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from app import rerun_blueprint as B
+from app import rerun_log as L
+
+
+def test_live_blueprint_follows_and_scrolls_the_imu_plots():
+    from recordings.default import default_recording
+
+    rec = default_recording()
+
+    def imu_views(bp):
+        tabs = bp.root_container.contents[1].contents[2]  # right column: errors, NIS, IMU tabs, events
+        return [v for tab in tabs.contents for v in tab.contents]
+
+    live = B.blueprint(rec, ("ekf", "wekf"), live=True)
+    assert str(live.time_panel.play_state).lower().endswith("following")
+    views = imu_views(live)
+    assert len(views) == 2 * len(rec.imus)
+    assert all("VisibleTimeRanges" in (v.properties or {}) for v in views)
+    file_bp = B.blueprint(rec, ("ekf", "wekf"))
+    assert file_bp.time_panel.play_state is None
+    assert not any("VisibleTimeRanges" in (v.properties or {}) for v in imu_views(file_bp))
+
+    # live, the top-down view, the error and the NIS plots show the last 120 s (a software-rendered
+    # viewer gets slower with everything drawn since the start); the file, and history_s=None, all of it
+    def start_s(view):  # the start boundary relative to the cursor [s]; -inf when infinite
+        rng = view.properties["VisibleTimeRanges"].ranges.as_arrow_array().to_pylist()
+        start = rng[0]["range"]["start"]
+        return -math.inf if start is None else start / 1e9
+
+    def history_views(bp):
+        world = bp.root_container.contents[0].contents[0]  # left: tabs of top-down and map
+        return [world, *bp.root_container.contents[1].contents[:2]]
+
+    assert [start_s(v) for v in history_views(live)] == [-120.0] * 3
+    full = B.blueprint(rec, ("ekf", "wekf"), live=True, live_history_s=None)
+    for bp in (file_bp, full):
+        world, errors, nis = history_views(bp)
+        assert start_s(world) == -math.inf  # everything up to the cursor
+        assert "VisibleTimeRanges" not in {**(errors.properties or {}), **(nis.properties or {})}
+
+
+def test_blueprint_plot_legends_and_error_axis():
+    """Error and NIS legends sit in a corner, the IMU plots have none; the error axis starts at five
+    GNSS sigmas (a diverged run does not squash the others); live IMU plots are decimated to ~30 Hz."""
+    from recordings.default import default_recording
+
+    rec = default_recording()
+    assert B.error_axis_m(rec) == pytest.approx(5 * 2.5)  # the default's GNSS: 2.5 m per axis
+    assert L.live_imu_decimation(rec) == 4  # 120 Hz -> 30 Hz
+    bp = B.blueprint(rec, ("ekf", "wekf"))
+    errors, nis, imu_tabs = bp.root_container.contents[1].contents[:3]
+
+    def prop(view, archetype, field):
+        return getattr(view.properties[archetype], field).as_arrow_array().to_pylist()
+
+    assert prop(errors, "ScalarAxis", "range") == [[0.0, 12.5]]
+    assert prop(nis, "ScalarAxis", "range") == [[0.0, B.NIS_AXIS_MAX]]
+    assert prop(errors, "PlotLegend", "corner") == prop(nis, "PlotLegend", "corner") == [2]  # right top
+    for tab in imu_tabs.contents:
+        for view in tab.contents:
+            assert prop(view, "PlotLegend", "visible") == [False]
