@@ -33,6 +33,7 @@ from filters.measurements import nhc, other_wheel_speed, wheel_speed
 from filters.mechanization import MechanizationSettings
 from filters.state import ImuNoise, InitialUncertainty, NominalState
 from filters.tracker import Tracker, TrackerConfig
+from filters.wheel_epoch import other_streams
 from recordings.conventions import G0
 from recordings.simulate import SimConfig, simulate
 
@@ -63,7 +64,8 @@ class SequentialWheelTracker(Tracker):
         if not speed:
             return
         if self._oth is None:
-            self._oth = self._other_streams()
+            self._oth = other_streams(self.recording, cfg, self.others, float(self.imu.t[0]),
+                                      self._nhc_vars.size)
         o = self._oth
         for j, w in enumerate(self.others):
             a, b = o.starts[j], o.starts[j + 1]

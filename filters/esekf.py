@@ -1,9 +1,11 @@
 """The paper's 15-state error-state EKF: nominal state + filterpy ``KalmanFilter`` for the error covariance.
 
 The nominal state (:class:`filters.state.NominalState`) is integrated by the vectorized mechanization;
-filterpy 2.0's ``KalmanFilter`` holds the error covariance (plus any cloned states) and does the
-covariance predict (``predict(F=Phi, Q=Q)`` once per block with the composed transition) and the
-Joseph-form update (``update(z, R=, H=)``). The error-state mean is zero between updates (closed loop):
+filterpy 2.0's ``KalmanFilter`` holds the error covariance (plus any cloned states); the covariance predict
+(once per block with the composed transition) and the Joseph-form update are filterpy's
+``predict(F=Phi, Q=Q)`` and ``update(z, R=, H=)`` computed by the compiled equivalents of
+:mod:`filters.covariance_kernels` (same equations, round-off only; filterpy's own calls remain the
+reference, :attr:`ESEKF.filterpy_steps`). The error-state mean is zero between updates (closed loop):
 after each update the estimated error is injected into the nominal state, reset to zero, and the
 attitude-reset Jacobian is applied to P.
 
@@ -22,6 +24,7 @@ import numpy as np
 from filterpy.kalman import KalmanFilter
 from scipy.stats import chi2
 
+from filters.covariance_kernels import closed_loop_update, innovation_covariance, predict_augmented
 from filters.kernels import attitude_reset, healthy, increment_block, inject_nominal
 from filters.mechanization import (
     BlockResult,
@@ -208,6 +211,11 @@ class ESEKF:
     to (the mechanization integrates from it). ``noise`` gives Q, ``P0`` the initial covariance.
     """
 
+    filterpy_steps: bool = False
+    """True: the covariance predict and update run through filterpy's ``KalmanFilter.predict`` / ``update``
+    (the reference); False (default): through their compiled equivalents, :mod:`filters.covariance_kernels`
+    (the tests compare the two on whole runs)."""
+
     def __init__(
         self,
         x0: NominalState,
@@ -347,8 +355,11 @@ class ESEKF:
             res, Phi, Qd, _ = self._block_matrices(t, f_s, w_s)
             Phi_b, Q_b = compose(Phi, Qd)
             self._advance_nominal(res.p_n[-1].copy(), res.v_n[-1].copy(), res.q_end, t, f_s, w_s)
-        Phi_b, Q_b = self._augment(Phi_b, Q_b)
-        self.kf.predict(F=Phi_b, Q=Q_b)
+        if self.filterpy_steps:
+            Phi_b, Q_b = self._augment(Phi_b, Q_b)
+            self.kf.predict(F=Phi_b, Q=Q_b)
+        else:
+            self.kf.P = predict_augmented(self.kf.P, Phi_b, Q_b)
         self.check(where="predict")
 
     def predict_per_sample(self, t: np.ndarray, f_s: np.ndarray, w_s: np.ndarray) -> None:
@@ -381,35 +392,29 @@ class ESEKF:
         m = z.size
         H = np.asarray(H, dtype=float)
         d = self.kf.P.shape[0]
-        if H.shape[1] == N_ERR and d > N_ERR:
-            H_full = np.zeros((m, d))
-            H_full[:, :N_ERR] = H
-            H = H_full
-        if H.shape != (m, d):
-            raise ValueError(f"H has shape {H.shape}, expected ({m}, {d})")
+        if H.ndim != 2 or H.shape[0] != m or H.shape[1] not in (N_ERR, d):
+            raise ValueError(f"H has shape {H.shape}, expected ({m}, {d}) or ({m}, {N_ERR})")
+        c = H.shape[1]  # an IMU-state H (15 columns) covers the first 15 states: no padding needed
         R = np.asarray(R, dtype=float).reshape(m, m)
         y = z - np.asarray(h, dtype=float).reshape(m)
         gate = chi2_gate(gate_prob, m) if gate_prob is not None else None
         t_rec = self.t if t is None else float(t)
-        if not math.isfinite(float(y.sum()) + float(H.sum()) + float(R.sum())):
+        if self.filterpy_steps:
+            finite = math.isfinite(float(y.sum()) + float(H.sum()) + float(R.sum()))
+            S = H @ (self.kf.P if c == d else self.kf.P[:c, :c]) @ H.T + R
+        else:
+            H = np.ascontiguousarray(H)
+            S, finite = innovation_covariance(self.kf.P, H, R, y)
+        if not finite:
             # refused whatever the gate: a NaN/Inf would poison the state (one sum: vectorized check)
-            nan_S = np.full((m, m), math.nan)
-            return UpdateRecord(t_rec, kind, z.copy(), y, nan_S, math.nan, False, m, gate,
+            return UpdateRecord(t_rec, kind, z.copy(), y, np.full((m, m), math.nan), math.nan, False, m, gate,
                                 reason="non-finite measurement")
-        P = self.kf.P
-        S = H @ P @ H.T + R
         nis = _nis(S, y)
         accepted = gate is None or nis <= gate
         upd = UpdateRecord(t_rec, kind, z.copy(), y, S, nis, accepted, m, gate)
         if not accepted:
             return upd
-        # kf.x is zero here: closed loop (reset after every injection, and predict maps 0 to 0)
-        self.kf.update(as_column(y, m), R=R, H=H)
-        if self.kf.x.shape != (d, 1):
-            raise RuntimeError(f"filterpy state became {self.kf.x.shape}: z was not a column")
-        dx = self.kf.x[:, 0].copy()
-        self._inject(dx)
-        self.check(where=kind, t=t_rec)
+        self._correct(y, H, R, kind, t_rec)
         return upd
 
     def apply_rows(self, y: np.ndarray, H: np.ndarray, R_diag: np.ndarray, keep: np.ndarray, where: str,
@@ -421,33 +426,55 @@ class ESEKF:
         n = int(keep.sum())
         if n == 0:
             return
-        m = y.size
-        if n < m:
+        if n < y.size:
             y, H, R_diag = y[keep], H[keep], R_diag[keep]
-        d = self.dim
-        if d > N_ERR:
-            Hf = np.zeros((n, d))
-            Hf[:, :N_ERR] = H
-            H = Hf
-        self.kf.update(y.reshape(n, 1), R=np.diag(R_diag), H=H)
-        if self.kf.x.shape != (d, 1):
-            raise RuntimeError(f"filterpy state became {self.kf.x.shape}: z was not a column")
-        self._inject(self.kf.x[:, 0].copy())
-        self.check(where=where, t=t)
+        self._correct(y, H, np.diag(R_diag), where, t)
+
+    def _correct(self, y: np.ndarray, H: np.ndarray, R: np.ndarray, where: str, t: float) -> None:
+        """The Joseph-form update with innovation ``y`` (m,) (``H`` (m, c), c <= dim: the first c states),
+        then the closed-loop injection and the health check. ``kf.x`` is zero here (reset after every
+        injection, and predict maps 0 to 0)."""
+        if self.filterpy_steps:
+            d = self.dim
+            m, c = H.shape
+            if c < d:
+                Hf = np.zeros((m, d))
+                Hf[:, :c] = H
+                H = Hf
+            self.kf.update(as_column(y, m), R=R, H=H)
+            if self.kf.x.shape != (d, 1):
+                raise RuntimeError(f"filterpy state became {self.kf.x.shape}: z was not a column")
+            dx = self.kf.x[:, 0].copy()
+            self.kf.x = np.zeros((d, 1))
+            self._inject(dx)
+            self.check(where=where, t=t)
+            return
+        x = self.x
+        p, v, q, b_a, b_g, dx, self.kf.P, health = closed_loop_update(
+            self.kf.P, np.ascontiguousarray(H, dtype=float), R, y, x.p_n, x.v_n, x.q_nb, x.b_a, x.b_g)
+        self.x = NominalState(p, v, q, b_a, b_g)
+        if self.clones:
+            self._shift_clones(dx)
+        if health:  # not positive-definite or not finite: check() repairs or diagnoses
+            self.check(where=where, t=t)
 
     def _inject(self, dx: np.ndarray) -> None:
+        """The injection of the reference path (:attr:`filterpy_steps`; the compiled path does the same in
+        :func:`filters.covariance_kernels.closed_loop_update`)."""
         x = self.x  # filters.state.inject, compiled
         self.x = NominalState(*inject_nominal(x.p_n, x.v_n, x.q_nb, x.b_a, x.b_g, dx))
+        self._shift_clones(dx)
+        # G P G^T with G = reset_jacobian(dx[PHI], dim): G is the identity but its 3 x 3 attitude block A,
+        # so only the attitude rows and columns change (same numbers as the full product, ~5x fewer flops)
+        a0, a1, a2 = (0.5 * dx[PHI]).tolist()
+        self.kf.P = attitude_reset(self.kf.P, a0, a1, a2)
+
+    def _shift_clones(self, dx: np.ndarray) -> None:
         i = N_ERR
         for c in self.clones:
             k = c.value.size
             c.value = c.value - dx[i : i + k]
             i += k
-        self.kf.x = np.zeros((self.dim, 1))
-        # G P G^T with G = reset_jacobian(dx[PHI], dim): G is the identity but its 3 x 3 attitude block A,
-        # so only the attitude rows and columns change (same numbers as the full product, ~5x fewer flops)
-        a0, a1, a2 = (0.5 * dx[PHI]).tolist()
-        self.kf.P = attitude_reset(self.kf.P, a0, a1, a2)
 
     # --- stochastic cloning -------------------------------------------------------------------
     def add_clone(self, key: str, value: np.ndarray, J: np.ndarray, data: dict | None = None) -> None:

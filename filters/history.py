@@ -1,7 +1,8 @@
 """The Tracker's outputs over time: the per-epoch :class:`History` and the :class:`Event` log.
 
-:class:`HistoryBuffer` holds the history as preallocated arrays; :func:`record_epoch` appends one epoch
-(reference point, its covariance, velocity, yaw, biases) computed from the filter state.
+:class:`HistoryBuffer` holds the history as one preallocated float table (a row per epoch);
+:func:`record_epoch` appends one epoch (reference point, its covariance, velocity, yaw, biases) computed
+from the filter state, for a wheel IMU in one compiled call (:func:`filters.kernels.history_row_wheel`).
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from filters.kernels import point_position_wheel
+from filters.kernels import history_row_wheel
 from filters.measurements import ImuGeometry, point_position, vehicle_dcm
 from filters.small import dcm1
 from filters.state import N_ERR, YAW, NominalState
@@ -69,16 +70,31 @@ HIST_SHAPES = {"t": (), "p_n": (3,), "P_pp": (3, 3), "v_n": (3,), "yaw": (), "q_
 HIST_DTYPES = {"aligning": bool}
 
 
-class HistoryBuffer:
-    """The per-epoch history as preallocated arrays that grow by doubling (TLIO's buffer).
+def _columns() -> tuple[dict[str, slice], int]:
+    out, c = {}, 0
+    for k in HIST_FIELDS:
+        w = math.prod(HIST_SHAPES[k])
+        out[k] = slice(c, c + w)
+        c += w
+    return out, c
 
-    Appending writes one row per field (no per-epoch array objects); slices, truncation (restore) and
-    pickling (parallel replay) are array operations.
+
+#: Each field's columns in a :class:`HistoryBuffer` row (in ``HIST_FIELDS`` order; ``aligning`` stored as
+#: 0.0 / 1.0) and the row width, 46 (:func:`filters.kernels.history_row_wheel` writes the same layout).
+HIST_COLUMNS, HIST_WIDTH = _columns()
+
+
+class HistoryBuffer:
+    """The per-epoch history as one preallocated (capacity, ``HIST_WIDTH``) float table that grows by
+    doubling (TLIO's buffer); field ``k`` of epoch ``i`` is ``row(i)[HIST_COLUMNS[k]]``.
+
+    Appending writes one row (no per-epoch array objects, one compiled call for a wheel IMU); slices,
+    truncation (restore) and pickling (parallel replay) are array operations.
     """
 
     def __init__(self, capacity: int = 1024) -> None:
         self.n = 0
-        self._a = {k: np.empty((capacity,) + HIST_SHAPES[k], HIST_DTYPES.get(k, float)) for k in HIST_FIELDS}
+        self._f = np.empty((capacity, HIST_WIDTH))
 
     def __len__(self) -> int:
         return self.n
@@ -86,38 +102,40 @@ class HistoryBuffer:
     @property
     def last_t(self) -> float | None:
         """Time of the newest epoch (None when empty)."""
-        return float(self._a["t"][self.n - 1]) if self.n else None
+        return float(self._f[self.n - 1, 0]) if self.n else None
 
-    def append(self) -> tuple[int, dict[str, np.ndarray]]:
-        """Make room for one more epoch; returns its row index and the field arrays to write it into."""
-        if self.n == self._a["t"].shape[0]:
-            for k, a in self._a.items():
-                b = np.empty((2 * self.n,) + a.shape[1:], a.dtype)
-                b[: self.n] = a[: self.n]
-                self._a[k] = b
+    def append(self) -> np.ndarray:
+        """Make room for one more epoch; returns its row (a view, ``HIST_WIDTH`` floats) to write it into."""
+        if self.n == self._f.shape[0]:
+            f = np.empty((2 * self.n, HIST_WIDTH))
+            f[: self.n] = self._f[: self.n]
+            self._f = f
         self.n += 1
-        return self.n - 1, self._a
+        return self._f[self.n - 1]
 
     def truncate(self, n: int) -> None:
         self.n = max(0, min(self.n, n))
+
+    def field(self, k: str, a: int, b: int) -> np.ndarray:
+        """A copy of field ``k`` of epochs ``a:b`` (within what exists), in its :data:`HIST_SHAPES` shape."""
+        cols = self._f[a:b, HIST_COLUMNS[k]]
+        if k in HIST_DTYPES:
+            return (cols[:, 0] != 0.0).astype(HIST_DTYPES[k])
+        return cols.reshape((b - a,) + HIST_SHAPES[k]).copy()
 
     def slice(self, a: int, b: int, fields: tuple[str, ...] = HIST_FIELDS) -> dict[str, np.ndarray]:
         """Copies of epochs ``a:b`` (clamped to what exists) of the named fields."""
         b = min(b, self.n)
         a = min(max(0, a), b)
-        return {k: self._a[k][a:b].copy() for k in fields}
+        return {k: self.field(k, a, b) for k in fields}
 
     def __getstate__(self) -> dict[str, Any]:
-        return {"n": self.n, "a": {k: v[: self.n] for k, v in self._a.items()}}
+        return {"n": self.n, "f": self._f[: self.n].copy()}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.n = int(state["n"])
-        cap = max(1024, self.n)
-        self._a = {}
-        for k in HIST_FIELDS:
-            a = np.empty((cap,) + HIST_SHAPES[k], HIST_DTYPES.get(k, float))
-            a[: self.n] = state["a"][k]
-            self._a[k] = a
+        self._f = np.empty((max(1024, self.n), HIST_WIDTH))
+        self._f[: self.n] = state["f"]
 
 
 def record_epoch(buf: HistoryBuffer, t: float, x: NominalState, P: np.ndarray, dt: float,
@@ -129,25 +147,29 @@ def record_epoch(buf: HistoryBuffer, t: float, x: NominalState, P: np.ndarray, d
     (:meth:`filters.heading.HeadingAligner.gnss_reference`) replace the filter's, whose dead-reckoned
     position is in an arbitrarily rotated frame; the IMU position is moved with it, the epoch is marked
     ``aligning`` and its yaw variance is that of an unknown heading (``UNKNOWN_YAW_VAR``)."""
-    if geom.role == "wheel":  # the reference point, its Jacobian and C_nv in one compiled call
-        p_ref, H, C_nv = point_position_wheel(x.p_n, x.q_nb, geom.lever_b, geom.axle_b, -geom.point_v)
+    row = buf.append()
+    if geom.role == "wheel":  # the whole row in one compiled call (the same quantities as below)
+        history_row_wheel(row, t, dt, x.p_n, x.v_n, x.q_nb, x.b_a, x.b_g, P, geom.lever_b, geom.axle_b,
+                          -geom.point_v)
     else:
         p_ref, H = point_position(x, geom, np.zeros(3))
         C_nv = vehicle_dcm(dcm1(x.q_nb), geom)
-    k, a = buf.append()
-    a["t"][k] = t
-    a["p_n"][k] = p_ref + x.v_n * dt
-    a["P_pp"][k] = H @ P @ H.T
-    a["v_n"][k] = x.v_n
-    a["yaw"][k] = math.atan2(C_nv[1, 0], C_nv[0, 0])
-    a["q_nb"][k] = x.q_nb
-    a["b_a"][k] = x.b_a
-    a["b_g"][k] = x.b_g
-    a["P_diag"][k] = P.diagonal()
-    a["p_imu"][k] = x.p_n
-    a["aligning"][k] = gnss_ref is not None
+        c = HIST_COLUMNS
+        row[0] = t
+        row[c["p_n"]] = p_ref + x.v_n * dt
+        row[c["P_pp"]] = (H @ P @ H.T).reshape(9)
+        row[c["v_n"]] = x.v_n
+        row[c["yaw"]] = math.atan2(C_nv[1, 0], C_nv[0, 0])
+        row[c["q_nb"]] = x.q_nb
+        row[c["b_a"]] = x.b_a
+        row[c["b_g"]] = x.b_g
+        row[c["P_diag"]] = P.diagonal()
+        row[c["p_imu"]] = x.p_n
+        row[c["aligning"]] = 0.0
     if gnss_ref is not None:
-        a["p_imu"][k] = x.p_n + gnss_ref[0] - a["p_n"][k]
-        a["p_n"][k] = gnss_ref[0]
-        a["P_pp"][k] = gnss_ref[1]
-        a["P_diag"][k, YAW] = UNKNOWN_YAW_VAR
+        c = HIST_COLUMNS
+        row[c["p_imu"]] = x.p_n + gnss_ref[0] - row[c["p_n"]]
+        row[c["p_n"]] = gnss_ref[0]
+        row[c["P_pp"]] = np.asarray(gnss_ref[1], dtype=float).reshape(9)
+        row[c["P_diag"].start + YAW] = UNKNOWN_YAW_VAR
+        row[c["aligning"]] = 1.0
