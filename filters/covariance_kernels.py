@@ -200,3 +200,28 @@ def closed_loop_update(P: np.ndarray, H: np.ndarray, R: np.ndarray, y: np.ndarra
     p, v, q, ba, bg = inject_nominal(p_n, v_n, q_nb, b_a, b_g, dx)
     Pr = attitude_reset(Pj, 0.5 * dx[6], 0.5 * dx[7], 0.5 * dx[8])
     return p, v, q, ba, bg, dx, Pr, healthy(Pr, p, v, q, ba, bg)
+
+
+@numba.njit(**_NB)
+def closed_loop_update_rows(P: np.ndarray, H: np.ndarray, R_diag: np.ndarray, y: np.ndarray, keep: np.ndarray,
+                            p_n: np.ndarray, v_n: np.ndarray, q_nb: np.ndarray, b_a: np.ndarray,
+                            b_g: np.ndarray) -> tuple:
+    """:func:`closed_loop_update` with the rows ``keep`` (m,) of a stacked measurement with diagonal R
+    (``R_diag`` (m,)): the rows a per-row gate passed (:meth:`filters.esekf.ESEKF.apply_rows`)."""
+    n = 0
+    for i in range(keep.size):
+        if keep[i]:
+            n += 1
+    c = H.shape[1]
+    Hs = np.empty((n, c))
+    ys = np.empty(n)
+    Rs = np.zeros((n, n))
+    r = 0
+    for i in range(keep.size):
+        if keep[i]:
+            ys[r] = y[i]
+            Rs[r, r] = R_diag[i]
+            for j in range(c):
+                Hs[r, j] = H[i, j]
+            r += 1
+    return closed_loop_update(P, Hs, Rs, ys, p_n, v_n, q_nb, b_a, b_g)

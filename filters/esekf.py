@@ -24,7 +24,12 @@ import numpy as np
 from filterpy.kalman import KalmanFilter
 from scipy.stats import chi2
 
-from filters.covariance_kernels import closed_loop_update, innovation_covariance, predict_augmented
+from filters.covariance_kernels import (
+    closed_loop_update,
+    closed_loop_update_rows,
+    innovation_covariance,
+    predict_augmented,
+)
 from filters.kernels import attitude_reset, healthy, increment_block, inject_nominal
 from filters.mechanization import (
     BlockResult,
@@ -423,12 +428,14 @@ class ESEKF:
         (innovation ``y`` (m,), ``H`` (m, 15)): the rows the caller's per-row gate passed
         (:func:`filters.kernels.row_gate`), so one outlier (e.g. a slipping wheel) does not take the
         whole epoch with it. Nothing non-finite may be passed (the caller refuses it first)."""
-        n = int(keep.sum())
-        if n == 0:
-            return
-        if n < y.size:
-            y, H, R_diag = y[keep], H[keep], R_diag[keep]
-        self._correct(y, H, np.diag(R_diag), where, t)
+        if self.filterpy_steps:
+            n = int(keep.sum())
+            if n:
+                self._correct(y[keep], H[keep], np.diag(R_diag[keep]), where, t)
+        elif keep.any():
+            x = self.x
+            self._corrected(*closed_loop_update_rows(self.kf.P, H, R_diag, y, keep, x.p_n, x.v_n, x.q_nb,
+                                                     x.b_a, x.b_g), where, t)
 
     def _correct(self, y: np.ndarray, H: np.ndarray, R: np.ndarray, where: str, t: float) -> None:
         """The Joseph-form update with innovation ``y`` (m,) (``H`` (m, c), c <= dim: the first c states),
@@ -450,12 +457,19 @@ class ESEKF:
             self.check(where=where, t=t)
             return
         x = self.x
-        p, v, q, b_a, b_g, dx, self.kf.P, health = closed_loop_update(
-            self.kf.P, np.ascontiguousarray(H, dtype=float), R, y, x.p_n, x.v_n, x.q_nb, x.b_a, x.b_g)
+        self._corrected(*closed_loop_update(self.kf.P, np.ascontiguousarray(H, dtype=float), R, y, x.p_n,
+                                            x.v_n, x.q_nb, x.b_a, x.b_g), where, t)
+
+    def _corrected(self, p: np.ndarray, v: np.ndarray, q: np.ndarray, b_a: np.ndarray, b_g: np.ndarray,
+                   dx: np.ndarray, P: np.ndarray, health: int, where: str, t: float) -> None:
+        """Take the result of :func:`filters.covariance_kernels.closed_loop_update`: the injected nominal
+        state, the clones shifted by their part of ``dx``, the reset covariance; unhealthy (``health``
+        not 0): :meth:`check` repairs or diagnoses it."""
         self.x = NominalState(p, v, q, b_a, b_g)
+        self.kf.P = P
         if self.clones:
             self._shift_clones(dx)
-        if health:  # not positive-definite or not finite: check() repairs or diagnoses
+        if health:
             self.check(where=where, t=t)
 
     def _inject(self, dx: np.ndarray) -> None:

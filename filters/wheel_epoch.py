@@ -24,6 +24,7 @@ from filters.odometry import default_pair, rest_spin_speed
 from recordings.model import Recording
 
 _EMPTY = np.zeros(0)
+_GATES: dict[tuple[tuple[str, ...], float], np.ndarray] = {}  # (row kinds, gate) -> the gate of every row
 _NO_OTHERS = (_EMPTY, _EMPTY, np.zeros(1, dtype=np.int64), _EMPTY, np.zeros((0, 3)), np.zeros(0, dtype=bool),
               _EMPTY)  # the other-wheel arguments of filters.kernels.wheel_epoch without other wheels
 
@@ -111,8 +112,9 @@ def odometry_pair(recording: Recording, cfg: TrackerConfig, geom: ImuGeometry) -
 
 def record_rows(updates: list[UpdateRecord], events: list[Event], rejects: dict[str, int],
                 gate_prob: float | None, t: float, k: str, z: np.ndarray, y: np.ndarray, S: np.ndarray | None,
-                keep: np.ndarray, gate: float) -> None:
-    """The update record of one kind's rows of a stacked update, its rejection count and events."""
+                accepted: bool, nis: float, gate: float) -> None:
+    """The update record of one kind's rows of a stacked update (``accepted``: all its rows passed the
+    gate; ``nis``: ``y^T S^-1 y`` of its rows), its rejection count and events."""
     m = z.size
     g = None if gate == math.inf else gate
     if S is None:
@@ -120,8 +122,6 @@ def record_rows(updates: list[UpdateRecord], events: list[Event], rejects: dict[
                                     reason="non-finite measurement"))
         events.append(Event(t, f"{k} update rejected (non-finite measurement)", "WARN"))
         return
-    nis = float(y[0] * y[0] / S[0, 0]) if m == 1 else float(y @ np.linalg.solve(S, y))
-    accepted = bool(keep.all())
     updates.append(UpdateRecord(t, k, z, y, S, nis, accepted, m, g))
     n_rej = rejects.get(k, 0)
     if g is None and gate_prob is not None:
@@ -147,8 +147,12 @@ def stacked_update(ekf: ESEKF, cfg: TrackerConfig, geom: ImuGeometry, o: OtherSt
     if not kinds:
         return
     n_max = cfg.gate_max_rejects
-    g1 = gate1
-    gate = np.array([g1 if rejects.get(k, 0) < n_max else math.inf for k in kinds])
+    if max(rejects.values(), default=0) < n_max:  # every gate closed (the rule): one cached array
+        gate = _GATES.get((kinds, gate1))
+        if gate is None:
+            gate = _GATES[(kinds, gate1)] = np.full(len(kinds), gate1)
+    else:
+        gate = np.array([gate1 if rejects.get(k, 0) < n_max else math.inf for k in kinds])
     std = cfg.wheel_speed_std
     t_o, z_o, starts, max_dt, d_v, steered, r_o = src
     z, h, H, R, y, S, keep, ok, finite = wheel_epoch(
@@ -156,21 +160,30 @@ def stacked_update(ekf: ESEKF, cfg: TrackerConfig, geom: ImuGeometry, o: OtherSt
         geom.radius, std * std if speed else 0.0, nhc_vars if constrain else _EMPTY, d_v, steered,
         r_o, std, cfg.rest_gyro_bias_std, cfg.wheel_radius_rel_std, cfg.axle_misalignment_rad, ekf.kf.P,
         gate)
-    n_fix = z.size - int(ok.sum())
-    if not ok.all():  # a wheel without a value at this time has no row
-        kinds = kinds[:n_fix] + tuple(k for k, on in zip(kinds[n_fix:], ok.tolist(), strict=True) if on)
+    ok_l = ok.tolist()
+    if False in ok_l:  # a wheel without a value at this time has no row
+        n_fix = z.size - sum(ok_l)
+        kinds = kinds[:n_fix] + tuple(k for k, on in zip(kinds[n_fix:], ok_l, strict=True) if on)
         gate = np.concatenate([gate[:n_fix], gate[n_fix:][ok]])
     if finite:
         ekf.apply_rows(y, H, R, keep, "wheel epoch", t)
         drain()
+        y_l, s_l, keep_l = y.tolist(), S.diagonal().tolist(), keep.tolist()
     else:
         S = None
+    gate_l = gate.tolist()
     r, m = 0, len(kinds)
-    while r < m:
+    while r < m:  # one record per kind (its rows are consecutive)
         k = kinds[r]
         e = r + 1
         while e < m and kinds[e] == k:
             e += 1
-        record_rows(updates, events, rejects, cfg.gate_prob, t, k, z[r:e], y[r:e],
-                    None if S is None else S[r:e, r:e], keep[r:e], float(gate[r]))
+        if S is None:
+            record_rows(updates, events, rejects, cfg.gate_prob, t, k, z[r:e], y[r:e], None, False, math.nan,
+                        gate_l[r])
+        else:
+            yk, Sk = y[r:e], S[r:e, r:e]
+            nis = y_l[r] * y_l[r] / s_l[r] if e == r + 1 else float(yk @ np.linalg.solve(Sk, yk))
+            record_rows(updates, events, rejects, cfg.gate_prob, t, k, z[r:e], yk, Sk, all(keep_l[r:e]), nis,
+                        gate_l[r])
         r = e
