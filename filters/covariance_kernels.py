@@ -20,7 +20,7 @@ import math
 import numba
 import numpy as np
 
-from filters.kernels import attitude_reset, healthy, inject_nominal
+from filters.kernels import attitude_reset, healthy, increment_block, inject_nominal
 from filters.small import NUMBA_OPTIONS as _NB
 
 
@@ -194,12 +194,39 @@ def closed_loop_update(P: np.ndarray, H: np.ndarray, R: np.ndarray, y: np.ndarra
     (:func:`filters.kernels.attitude_reset` with ``a = dx_phi / 2``) and the health of the result
     (:func:`filters.kernels.healthy`: 0 fine, 1 P not positive-definite, 2 non-finite).
 
-    Returns ``(p_n, v_n, q_nb, b_a, b_g, dx, P, health)``; the clones' part of ``dx`` (beyond the first 15)
-    is the caller's to apply."""
+    Returns ``(xd, P, health)`` with ``xd = [p_n, v_n, q_nb, b_a, b_g, dx]`` (16 + d,) packed in one array
+    (every returned array costs ~1 us of boxing; slices of one are cheaper); the clones' part of ``dx``
+    (beyond the first 15) is the caller's to apply."""
     dx, Pj = joseph_update(P, H, R, y)
     p, v, q, ba, bg = inject_nominal(p_n, v_n, q_nb, b_a, b_g, dx)
     Pr = attitude_reset(Pj, 0.5 * dx[6], 0.5 * dx[7], 0.5 * dx[8])
-    return p, v, q, ba, bg, dx, Pr, healthy(Pr, p, v, q, ba, bg)
+    xd = np.empty(16 + dx.size)
+    xd[0:3] = p
+    xd[3:6] = v
+    xd[6:10] = q
+    xd[10:13] = ba
+    xd[13:16] = bg
+    xd[16:] = dx
+    return xd, Pr, healthy(Pr, p, v, q, ba, bg)
+
+
+@numba.njit(**_NB)
+def predict_block(P: np.ndarray, p_n: np.ndarray, v_n: np.ndarray, C_nb: np.ndarray, b_a: np.ndarray,
+                  b_g: np.ndarray, t: np.ndarray, t_prev: float, f_s: np.ndarray, w_s: np.ndarray,
+                  w_lp: np.ndarray, gravity: float, q_diag: np.ndarray, gyro_scale_rate: float,
+                  gyro_scale_tau: float) -> tuple:
+    """One IMU block in one call: :func:`filters.kernels.increment_block` (same arguments after ``P``),
+    the covariance predict :func:`predict_augmented` with its ``(Phi, Q)``, and the health of the result
+    (:func:`filters.kernels.healthy`). Returns ``(x, P, health)`` with ``x = [p_n, v_n, q_nb]`` (10,)
+    at the block's end (biases held)."""
+    p, v, q, Phi, Q = increment_block(p_n, v_n, C_nb, b_a, b_g, t, t_prev, f_s, w_s, w_lp, gravity, q_diag,
+                                      gyro_scale_rate, gyro_scale_tau)
+    Pn = predict_augmented(P, Phi, Q)
+    x = np.empty(10)
+    x[0:3] = p
+    x[3:6] = v
+    x[6:10] = q
+    return x, Pn, healthy(Pn, p, v, q, b_a, b_g)
 
 
 @numba.njit(**_NB)

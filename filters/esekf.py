@@ -29,6 +29,7 @@ from filters.covariance_kernels import (
     closed_loop_update_rows,
     innovation_covariance,
     predict_augmented,
+    predict_block,
 )
 from filters.kernels import attitude_reset, healthy, increment_block, inject_nominal
 from filters.mechanization import (
@@ -341,10 +342,24 @@ class ESEKF:
 
         The default configuration (see :attr:`compiled`) runs the compiled kernel
         (:func:`filters.kernels.increment_block`); every other one the vectorized numpy path. Both give
-        the block's composed ``(Phi, Q)`` to filterpy's ``predict``.
+        the block's composed ``(Phi, Q)`` to the covariance predict (filterpy's ``predict`` or its
+        compiled equivalent, :attr:`filterpy_steps`); the default does all of it in one compiled call
+        (:func:`filters.covariance_kernels.predict_block`).
         """
         t = np.asarray(t, dtype=float)
         if t.size == 0:
+            return
+        if self.compiled and not self.filterpy_steps:  # the whole block in one call
+            x = self.x
+            try:
+                xe, self.kf.P, health = predict_block(
+                    self.kf.P, x.p_n, x.v_n, dcm1(x.q_nb), x.b_a, x.b_g, t, self.t, f_s, w_s, self.w_lp,
+                    self.settings.gravity, self._q_diag, self._gyro_scale_rate, self.noise.scale_tau_s)
+            except ValueError as e:
+                raise ValueError(f"{e} {self.t:.6f} s") from None
+            self._advance_nominal(xe[0:3], xe[3:6], xe[6:10], t, f_s, w_s)
+            if health:
+                self.check(where="predict")
             return
         if self.compiled:
             x = self.x
@@ -460,15 +475,14 @@ class ESEKF:
         self._corrected(*closed_loop_update(self.kf.P, np.ascontiguousarray(H, dtype=float), R, y, x.p_n,
                                             x.v_n, x.q_nb, x.b_a, x.b_g), where, t)
 
-    def _corrected(self, p: np.ndarray, v: np.ndarray, q: np.ndarray, b_a: np.ndarray, b_g: np.ndarray,
-                   dx: np.ndarray, P: np.ndarray, health: int, where: str, t: float) -> None:
+    def _corrected(self, xd: np.ndarray, P: np.ndarray, health: int, where: str, t: float) -> None:
         """Take the result of :func:`filters.covariance_kernels.closed_loop_update`: the injected nominal
         state, the clones shifted by their part of ``dx``, the reset covariance; unhealthy (``health``
         not 0): :meth:`check` repairs or diagnoses it."""
-        self.x = NominalState(p, v, q, b_a, b_g)
+        self.x = NominalState(xd[0:3], xd[3:6], xd[6:10], xd[10:13], xd[13:16])
         self.kf.P = P
         if self.clones:
-            self._shift_clones(dx)
+            self._shift_clones(xd[16:])
         if health:
             self.check(where=where, t=t)
 
