@@ -38,6 +38,7 @@ from filters.measurements import (
     wminet_position,
     wminet_position_vehicle,
 )
+from filters.output_kernels import window_mark_wheel
 from filters.small import dcm1
 from filters.state import N_ERR, V
 
@@ -188,13 +189,17 @@ class DisplacementWindows:
         """Remember the filter at a window start (or frame time, ``i >= len``); with ``clone`` (relative
         mode, WMINet on) also clone the wheel centre into the filter state."""
         x, geom = ekf.x, self.geom
-        if geom.role == "wheel":  # centre, its Jacobian and C_nv in one compiled call
-            p_c, H_c, C_nv = point_position_wheel(x.p_n, x.q_nb, geom.lever_b, geom.axle_b, _ZERO3)
-            p_xy, H = p_c[:2], H_c[:2]
-        else:
-            p_xy, H = wheel_centre_xy(x, geom)
-            C_nv = vehicle_dcm(dcm1(x.q_nb), geom)
         dt = t - ekf.t
+        if geom.role == "wheel":  # the whole mark in one compiled call (the same quantities as below)
+            mk = window_mark_wheel(x.p_n, x.v_n, x.q_nb, ekf.kf.P, geom.lever_b, geom.axle_b, dt)
+            self.marks[i] = Mark(mk[0:2], float(mk[2]), math.sqrt(max(float(mk[3]), 0.0)),
+                                 mk[4:8].reshape(2, 2))
+            if i < len(self.fixes) and clone:
+                H_c = point_position_wheel(x.p_n, x.q_nb, geom.lever_b, geom.axle_b, _ZERO3)[1]
+                ekf.add_clone(f"wm{i}", mk[0:2], -H_c[:2], {"t": t})
+            return
+        p_xy, H = wheel_centre_xy(x, geom)
+        C_nv = vehicle_dcm(dcm1(x.q_nb), geom)
         p_xy = p_xy + x.v_n[:2] * dt
         yaw = math.atan2(C_nv[1, 0], C_nv[0, 0])
         P = ekf.P[:N_ERR, :N_ERR]

@@ -2,7 +2,8 @@
 
 :class:`HistoryBuffer` holds the history as one preallocated float table (a row per epoch);
 :func:`record_epoch` appends one epoch (reference point, its covariance, velocity, yaw, biases) computed
-from the filter state, for a wheel IMU in one compiled call (:func:`filters.kernels.history_row_wheel`).
+from the filter state, for a wheel IMU in one compiled call
+(:func:`filters.output_kernels.history_row_wheel`).
 """
 
 from __future__ import annotations
@@ -13,8 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from filters.kernels import history_row_wheel
 from filters.measurements import ImuGeometry, point_position, vehicle_dcm
+from filters.output_kernels import history_row_wheel
 from filters.small import dcm1
 from filters.state import N_ERR, YAW, NominalState
 
@@ -80,7 +81,7 @@ def _columns() -> tuple[dict[str, slice], int]:
 
 
 #: Each field's columns in a :class:`HistoryBuffer` row (in ``HIST_FIELDS`` order; ``aligning`` stored as
-#: 0.0 / 1.0) and the row width, 46 (:func:`filters.kernels.history_row_wheel` writes the same layout).
+#: 0.0 / 1.0) and the row width, 46 (:func:`filters.output_kernels.history_row_wheel` writes this layout).
 HIST_COLUMNS, HIST_WIDTH = _columns()
 
 

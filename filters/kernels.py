@@ -372,45 +372,6 @@ def point_position_wheel(p_n: np.ndarray, q_nb: np.ndarray, lever_b: np.ndarray,
     return p, H, C_nv
 
 
-@numba.njit(**_NB)
-def history_row_wheel(row: np.ndarray, t: float, dt: float, p_n: np.ndarray, v_n: np.ndarray,
-                      q_nb: np.ndarray, b_a: np.ndarray, b_g: np.ndarray, P: np.ndarray, lever_b: np.ndarray,
-                      axle_b: np.ndarray, L_v: np.ndarray) -> None:
-    """One history epoch of a wheel IMU written into ``row`` (the layout of
-    :data:`filters.history.HIST_COLUMNS`: t, reference point moved on by ``v_n dt`` (3), its covariance
-    ``H P H^T`` (9), v_n (3), vehicle yaw, q_nb (4), b_a (3), b_g (3), diag P (15), IMU position (3),
-    aligning = 0): what :func:`filters.history.record_epoch` computes for any IMU, in one call. ``L_v``:
-    the reference point relative to the tracked point in the vehicle frame (see
-    :func:`point_position_wheel`)."""
-    p, H, C_nv = point_position_wheel(p_n, q_nb, lever_b, axle_b, L_v)
-    row[0] = t
-    for i in range(3):
-        row[1 + i] = p[i] + v_n[i] * dt
-        row[13 + i] = v_n[i]
-        row[21 + i] = b_a[i]
-        row[24 + i] = b_g[i]
-        row[42 + i] = p_n[i]
-    HP = np.zeros((3, 15))
-    for r in range(3):
-        for j in range(15):
-            acc = 0.0
-            for k in range(15):
-                acc += H[r, k] * P[k, j]
-            HP[r, j] = acc
-    for r in range(3):
-        for c in range(3):
-            acc = 0.0
-            for k in range(15):
-                acc += HP[r, k] * H[c, k]
-            row[4 + 3 * r + c] = acc
-    row[16] = math.atan2(C_nv[1, 0], C_nv[0, 0])
-    for i in range(4):
-        row[17 + i] = q_nb[i]
-    for i in range(15):
-        row[27 + i] = P[i, i]
-    row[45] = 0.0
-
-
 # --- the wheel epoch: own wheel speed, NHC and every other wheel's speed as one stacked update -----------
 @numba.njit(**_NB)
 def wheel_speed_variance(speed: float, std: float, bias_std: float, radius: float,
