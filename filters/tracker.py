@@ -151,6 +151,7 @@ class Tracker:
         self._wheel_scheduled = bool(cfg.wheel_speed or cfg.nhc or cfg.heading == "gnss")
         self._horizon = -math.inf
         self._ev_t = np.zeros(0)
+        self._ev_lists: tuple[list[float], list[int], list[int]] | None = None
         if len(self.imu):
             self._build_schedule()
             self._s.t = float(self.imu.t[0])
@@ -167,6 +168,7 @@ class Tracker:
         state["recording"] = None
         state["_oth"] = None  # the other wheels' speed tables: rebuilt from the recording when needed
         state["_odo"] = None  # the same for the odometry heading increment
+        state["_ev_lists"] = None  # rebuilt from the schedule arrays
         if not self.pushed:
             state["imu"] = None
         state["updates"] = pack_updates(self.updates)
@@ -220,6 +222,7 @@ class Tracker:
         i = np.concatenate(idx)
         order = np.lexsort((i, k, t))
         self._ev_t, self._ev_k, self._ev_i = t[order], k[order], i[order]
+        self._ev_lists = None  # the same as Python lists, for the per-epoch loop (built at first use)
         self._s.i_evt = int(np.searchsorted(self._ev_t, self._s.t_events, side="right"))
 
     @property
@@ -338,28 +341,32 @@ class Tracker:
 
     def _process_epochs(self, t: float) -> None:
         """Predict to and apply every schedule epoch with time <= ``t``."""
-        ev_t, s = self._ev_t, self._s
-        while s.i_evt < len(ev_t) and ev_t[s.i_evt] <= t:
+        if self._ev_lists is None:  # Python lists: indexing numpy arrays per event costs more than the loop
+            self._ev_lists = (self._ev_t.tolist(), self._ev_k.tolist(), self._ev_i.tolist())
+        ev_t, ev_k, ev_i = self._ev_lists
+        s = self._s
+        n = len(ev_t)
+        while s.i_evt < n and ev_t[s.i_evt] <= t:
             j = s.i_evt
-            te = float(ev_t[j])
+            te = ev_t[j]
             k = j
-            while k < len(ev_t) and ev_t[k] == te:
+            while k < n and ev_t[k] == te:
                 k += 1
-            if not self._idle_epoch(te, j, k):  # an idle epoch does not split the IMU block
+            if not self._idle_epoch(te, ev_k, j, k):  # an idle epoch does not split the IMU block
                 self._predict_to(te)
                 for e in range(j, k):
-                    self._apply_event(te, int(self._ev_k[e]), int(self._ev_i[e]))
+                    self._apply_event(te, ev_k[e], ev_i[e])
                 self._record(te)
             s.i_evt = k
             s.t_events = te
 
-    def _idle_epoch(self, te: float, j: int, k: int) -> bool:
-        """True when events j:k at te would change nothing: wheel ticks with wheel aiding off, history
-        ticks within one history period of the last recorded epoch."""
+    def _idle_epoch(self, te: float, ev_k: list[int], j: int, k: int) -> bool:
+        """True when events j:k at te (kinds ``ev_k``) would change nothing: wheel ticks with wheel aiding
+        off, history ticks within one history period of the last recorded epoch."""
         last_t = self._hist.last_t
         aligning, sw = self.heading.aligning, self._s.switches
         for e in range(j, k):
-            kind = int(self._ev_k[e])
+            kind = ev_k[e]
             if kind == _K_WHEEL:
                 if aligning or sw["wheel_speed"] or sw["nhc"]:
                     return False
