@@ -451,7 +451,7 @@ class Tracker:
         ekf, imu, s = self.ekf, self.imu, self._s
         assert ekf is not None
         t_imu, f, w = imu.t, imu.f, imu.w
-        j = int(np.searchsorted(t_imu, t, side="right"))
+        j = int(t_imu.searchsorted(t, side="right"))  # the method: no wrapper call
         i = s.i_imu
         gaps = imu.gap_idx
         if gaps.size == 0:
