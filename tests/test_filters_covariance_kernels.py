@@ -110,7 +110,9 @@ def _assert_same_run(a: Tracker, b: Tracker, rel: float = 1e-9) -> None:
         assert (np.abs(u - v) / scale).max() <= rel, name
     nis_a = np.array([u.nis for u in a.updates])
     nis_b = np.array([u.nis for u in b.updates])
-    np.testing.assert_allclose(nis_a, nis_b, rtol=rel, atol=0)
+    # NIS ~ 1 is compared against gates of a few units: relative to 1 (a near-zero innovation z - h carries
+    # the states' round-off relative to z, not to itself)
+    np.testing.assert_allclose(nis_a, nis_b, rtol=rel, atol=rel)
 
 
 @pytest.mark.slow
