@@ -1,10 +1,11 @@
 """Whether the filter's compiled (numba) kernels still have to be compiled on this machine.
 
-The kernels (:mod:`filters.kernels`, :mod:`filters.small`) are compiled on first use and cached on
-disk (``cache=True``); the first replay on a machine therefore spends a while compiling with nothing
-else to show. :func:`kernels_need_compiling` lets the commands say so beforehand. It reads numba's cache
-index of each kernel (a small pickle; no compilation), which numba itself treats as stale when the
-source file changed. It relies on numba internals, so any surprise means "unknown" (``False``).
+The kernels (:mod:`filters.kernels`, :mod:`filters.covariance_kernels`, :mod:`filters.small`, ...) are
+compiled on first use and cached on disk (``cache=True``); the first replay on a machine therefore spends
+a while compiling with nothing else to show. :func:`kernels_need_compiling` lets the commands say so
+beforehand. It reads numba's cache index of each kernel (a small pickle; no compilation), which numba
+itself treats as stale when the source file changed. It relies on numba internals, so any surprise means
+"unknown" (``False``).
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ log = logging.getLogger(__name__)
 #: Compiled functions every run calls (the IMU block's mechanization and covariance, the health
 #: check): cached once any replay has run. Functions only some configurations call (the wheel-epoch
 #: kernels, say) may stay uncompiled for good, so they do not count.
-EVERY_RUN_KERNELS = ("filters.kernels.increment_block", "filters.kernels.healthy")
+EVERY_RUN_KERNELS = ("filters.covariance_kernels.predict_block", "filters.kernels.healthy")
 
 
 def kernels_need_compiling() -> bool:
