@@ -9,9 +9,9 @@ reference, :attr:`ESEKF.filterpy_steps`). The error-state mean is zero between u
 after each update the estimated error is injected into the nominal state, reset to zero, and the
 attitude-reset Jacobian is applied to P.
 
-filterpy trap guarded here: with ``H`` passed, ``update`` does not reshape ``z``; a 1-D ``z`` of length m
-silently turns ``x`` into an (n, m) matrix. Every call goes through :func:`as_column`, and the shape of
-``x`` is checked after each update.
+filterpy trap guarded in the reference path: with ``H`` passed, ``update`` does not reshape ``z``; a 1-D
+``z`` of length m silently turns ``x`` into an (n, m) matrix. Every call goes through :func:`as_column`,
+and the shape of ``x`` is checked after each update.
 """
 
 from __future__ import annotations
