@@ -11,9 +11,11 @@ Measured in one run on a simulated 10-minute, 120 Hz recording of the robot's re
    whole recording, including updates, history and events;
 4. every update on (GNSS, WMINet displacements every 0.2 s from truth, wheel speed of every hub wheel,
    NHC) on a recording with all four hub IMUs, next to the sequential path (the same measurements, one
-   filterpy update per measurement with the numpy models of :mod:`filters.measurements`: what the
-   wheel epoch did before it became one compiled call and one update) in the same run; the best of
-   ``--repeats`` CPU times of each, alternated.
+   gated update per measurement with the numpy models of :mod:`filters.measurements`: what the
+   wheel epoch did before it became one compiled call and one update) and to the reference covariance
+   steps (``ESEKF.filterpy_steps``: filterpy's own ``predict`` / ``update`` instead of their compiled
+   equivalents, :mod:`filters.covariance_kernels`) in the same run; the best of ``--repeats`` CPU times
+   of each, alternated.
 
 Run: ``.venv/bin/python benchmarks/bench_filter.py [--duration 600] [--block 24]``. CPU time
 (``process_time``) is reported next to wall time: the machine is shared.
@@ -74,6 +76,15 @@ class SequentialWheelTracker(Tracker):
                                        cfg.wheel_radius_rel_std)
             m = other_wheel_speed(ekf.x, self.geom, ekf.w_prev, w, z, var, cfg.axle_misalignment_rad)
             self._update(t, m)
+
+
+def _filterpy_steps_run(rec: object, cfg: TrackerConfig, fixes: object) -> Tracker:
+    """A Tracker run with filterpy's own predict / update (the reference of the compiled steps)."""
+    ESEKF.filterpy_steps = True
+    try:
+        return Tracker(rec, cfg, fixes).run()  # type: ignore[arg-type]
+    finally:
+        ESEKF.filterpy_steps = False
 
 
 def _best_cpu(runs: dict[str, object], repeats: int) -> dict[str, tuple[float, object]]:
@@ -144,13 +155,16 @@ def main() -> None:
     for cls in (Tracker, SequentialWheelTracker):  # compile and warm up
         cls(rec4, every, fixes).advance_to(float(rec4.imus["RL"].t[0]) + 20.0)
     best = _best_cpu({"compiled": lambda: Tracker(rec4, every, fixes).run(),
-                      "sequential": lambda: SequentialWheelTracker(rec4, every, fixes).run()}, args.repeats)
+                      "sequential": lambda: SequentialWheelTracker(rec4, every, fixes).run(),
+                      "filterpy steps": lambda: _filterpy_steps_run(rec4, every, fixes)}, args.repeats)
     for name, (cpu, trk) in best.items():
         c = trk.counts()["accepted"]  # type: ignore[attr-defined]
-        print(f"every update ({name} wheel epoch): {n4 / cpu:8.0f} IMU steps/s CPU (best of {args.repeats}), "
+        what = "wheel epoch" if name != "filterpy steps" else "predict / update"
+        print(f"every update ({name} {what}): {n4 / cpu:8.0f} IMU steps/s CPU (best of {args.repeats}), "
               f"updates {sum(c.values())} in {len(c)} kinds")
     ratio = best["sequential"][0] / best["compiled"][0]
     print(f"every update: compiled / sequential wheel epoch = {ratio:.2f}x, "
+          f"compiled / filterpy steps = {best['filterpy steps'][0] / best['compiled'][0]:.2f}x, "
           f"/ naive per-sample loop = {n4 / best['compiled'][0] / naive_cpu:.1f}x")
 
 
