@@ -38,6 +38,7 @@ from recordings.model import Recording
 
 from .engine_runs import RunState, Snapshot, event_row, field_of, filter_in_workers, hist_slice, update_row
 from .engine_switches import OUTAGE_SWITCH, R_SCALE_SUFFIX, choice_switches, live_switches, switch_names
+from .live_backlog import Shedder
 from .rerun_log import LayoutConfig, RerunLogger
 from .results import RunResult, UpdateRow
 
@@ -161,6 +162,8 @@ class ReplayEngine:
         self.t_start = recording.t_start
         self.t_end = recording.t_end
         self._live = False  # set by start(): loggers hold data rows between the live sends
+        # live: sheds what the viewer cannot keep up with (set before start(); app.live_backlog)
+        self.shedder: Shedder | None = None
         self._reset()
         self._status = self._make_status()
 
@@ -531,7 +534,8 @@ class ReplayEngine:
                 w = time.perf_counter() - w0
                 if w > 1e-4 and self.t > t0:
                     rate = 0.7 * rate + 0.3 * (self.t - t0) / w
-                if time.perf_counter() - last_log >= self.config.live_log_s or self.t >= self.t_end:
+                every = self.shedder.plan.send_every_s if self.shedder else self.config.live_log_s
+                if time.perf_counter() - last_log >= every or self.t >= self.t_end:
                     self._collect_and_log()
                     self._send_held()
                     last_log = time.perf_counter()
@@ -548,9 +552,15 @@ class ReplayEngine:
         self._flush()
 
     def _send_held(self) -> None:
-        """Live mode: send the data rows the logger holds (one message per entity)."""
-        if self.logger is not None:
-            self.logger.flush()
+        """Live mode: send the data rows the logger holds (one message per entity), then let the
+        shedder re-plan what the next sends carry from the viewer's measured backlog."""
+        lg = self.logger
+        if lg is None:
+            return
+        lg.flush()
+        if self.shedder is not None and self.rr_stream is not None:
+            plan = self.shedder.after_send(self.rr_stream.get_recording_id(), self.t)
+            lg.imu_stride, lg.imu_plots, lg.ellipses = plan.imu_stride, plan.imu_plots, plan.ellipses
 
     def _flush(self) -> None:
         if self.rr_stream is not None:

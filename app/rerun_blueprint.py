@@ -6,6 +6,7 @@ The entity layout it arranges is in :mod:`app.rerun_paths` (documented in ``docs
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -55,6 +56,27 @@ def scene_bounds(recording: Recording) -> tuple[np.ndarray, float]:
     return 0.5 * (lo + hi), float(max(0.5 * np.max(hi - lo), 5.0))
 
 
+def plot_axis(recording: Recording, trailing_s: float | None) -> Any:
+    """A time plot's horizontal axis: the last ``trailing_s`` seconds up to the time cursor (live; an
+    infinite ``trailing_s``: from the recording's start to the cursor), or the whole recording
+    (``None``: a file). Zooming stays possible (``zoom_lock`` off)."""
+    import rerun as rr
+    import rerun.blueprint as rrb
+
+    bound = rrb.TimeRangeBoundary
+    try:
+        t0, t1 = float(recording.t_start), float(recording.t_end)
+    except ValueError:  # a recording without any samples
+        t0 = t1 = 0.0
+    if trailing_s is None:
+        rng = rr.TimeRange(start=bound.absolute(seconds=t0), end=bound.absolute(seconds=max(t1, t0 + 1.0)))
+    elif math.isinf(trailing_s):
+        rng = rr.TimeRange(start=bound.absolute(seconds=t0), end=bound.cursor_relative())
+    else:
+        rng = rr.TimeRange(start=bound.cursor_relative(seconds=-trailing_s), end=bound.cursor_relative())
+    return rrb.TimeAxis(view_range=rng, zoom_lock=False)
+
+
 def blueprint(recording: Recording, runs: tuple[str, ...], live: bool = False,
               live_window_s: float = 20.0, live_history_s: float | None = 120.0) -> Any:
     """The default layout: top-down view (and map, as a tab) left; errors, NIS, IMU tabs, events right.
@@ -102,8 +124,12 @@ def blueprint(recording: Recording, runs: tuple[str, ...], live: bool = False,
         map_over: dict[str, Any] = {f"/{p}": [history] for p in (MAP_GT, MAP_GNSS)}
         map_over.update({f"/{map_run(r)}": [history] for r in runs})
         left.append(rrb.MapView(origin=MAP, name="map (no tiles offline)", overrides=map_over))
-    imu_range = {"time_ranges": trailing(live_window_s)} if live else {}
-    plot_range = {"time_ranges": history} if live and live_history_s is not None else {}
+    imu_range: dict[str, Any] = {"time_ranges": trailing(live_window_s)} if live else {}
+    plot_range: dict[str, Any] = {"time_ranges": history} if live and live_history_s is not None else {}
+    # the plots' time axes: fixed spans, never the data's own (before Play a live viewer holds little
+    # more than the first instant, and the axis would run over whatever span that happens to give)
+    imu_range["axis_x"] = plot_axis(recording, live_window_s if live else None)
+    plot_range["axis_x"] = plot_axis(recording, (live_history_s or math.inf) if live else None)
     # legends in a corner (the error and NIS plots: which run is which) or off (the IMU plots: x/y/z)
     corner = rrb.PlotLegend(corner="righttop")
     no_legend = rrb.PlotLegend(visible=False)

@@ -168,6 +168,10 @@ class RerunLogger:
     runs: tuple[str, ...]
     config: LayoutConfig = field(default_factory=LayoutConfig)
     hold: bool = False  # live: hold data rows until flush(), send events at once (see above)
+    # live shedding (app.live_backlog.LivePlan, set by the engine): coarser or no IMU plots, no ellipses
+    imu_stride: int = 1
+    imu_plots: bool = True
+    ellipses: bool = True
     _rec_t: float = field(default=-np.inf, init=False)  # recording streams sent up to here
     _cursors: dict[str, _Cursor] = field(default_factory=dict, init=False)
 
@@ -312,11 +316,12 @@ class RerunLogger:
         if t_until <= t0:
             return
         R = self.recording
-        for imu_id, s in R.imus.items():
+        step = self.config.imu_decimation * max(1, self.imu_stride)
+        for imu_id, s in R.imus.items() if self.imu_plots else ():
             a, b = np.searchsorted(s.t, [t0, t_until], side="right")
             sel = np.arange(a, b)
-            if self.config.imu_decimation > 1:
-                sel = sel[(sel % self.config.imu_decimation) == 0]
+            if step > 1:
+                sel = sel[(sel % step) == 0]
             if sel.size == 0:
                 continue
             ts = s.t[sel]
@@ -410,7 +415,7 @@ class RerunLogger:
             cur.last_pos_t = float(t[idx[-1]])
         # covariance ellipses (horizontal, k-sigma, rotated), one closed strip per row
         idx = decimate_times(t, cfg.cov_rate_hz, cur.last_cov_t)
-        if idx.size:
+        if idx.size and self.ellipses:
             pts2 = ellipse_points(p_n[idx, :2], P_pp[idx, :2, :2], cfg.k_sigma, cfg.ellipse_points)
             m, k = pts2.shape[:2]
             pts3 = np.zeros((m * k, 3), dtype=np.float32)

@@ -37,7 +37,9 @@ from pathlib import Path
 from typing import Any, Literal
 
 from .engine import EngineConfig, ReplayEngine
+from .live_backlog import BacklogMeter, Shedder
 from .rerun_blueprint import blueprint
+from .viewer_probe import ViewerProbe
 
 log = logging.getLogger(__name__)
 
@@ -159,7 +161,12 @@ class ServeConfig:
     # viewer takes tens of seconds to load on a slow machine; the start would be missed)
     wait_for_client: bool = False
     speed: float = 1.0
-    memory_limit: str = "1GiB"
+    # the gRPC proxy's buffer for viewers that connect late (the oldest messages are dropped beyond it;
+    # static data never): bounded, so a late viewer ingests the recent window, not the whole session
+    # (measured rates and the trade-off: docs/rerun-layout.md "Live stream"). A file sink is not bound.
+    memory_limit: str = "16MiB"
+    newest_first: bool = True  # a viewer that connects late gets the newest messages first
+    shed: bool = True  # measure the web viewer's backlog and shed what it cannot keep up with
     # seconds of history the live top-down view, map, error and NIS plots show (None: all; see
     # app.rerun_blueprint.blueprint: a software-rendered viewer slows down as drawn history accumulates)
     history_s: float | None = 120.0
@@ -188,6 +195,8 @@ class LiveServer:
         self.panel: Any = None
         self.grpc_url = ""
         self.web_url = ""
+        self.meter = BacklogMeter()
+        self.probe: ViewerProbe | None = None
         self._first_lock = threading.Lock()
         self._waiting_for_client = True
 
@@ -200,22 +209,26 @@ class LiveServer:
         if cfg.viewer == "child":
             gport = free_port(host, cfg.grpc_port)
             wport = free_port(host, cfg.web_port)
+            inner = free_port(host, 0)  # the child's own web server; the page is served by the probe
             cmd = [rerun_binary(), "--serve-web", "--bind", host, "--port", str(gport),
-                   "--web-viewer-port", str(wport), "--server-memory-limit", cfg.memory_limit]
+                   "--web-viewer-port", str(inner), "--server-memory-limit", cfg.memory_limit,
+                   *(["--newest-first"] if cfg.newest_first else [])]
             proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                     stderr=subprocess.DEVNULL, start_new_session=True,
                                     preexec_fn=die_with_parent())
             self._children.append(proc)
-            if not (wait_for_port(host, gport, 30.0, proc) and wait_for_port(host, wport, 30.0, proc)):
+            if not (wait_for_port(host, gport, 30.0, proc) and wait_for_port(host, inner, 30.0, proc)):
                 why = "timed out" if proc.poll() is None else f"exited with code {proc.returncode}"
-                raise OSError(f"the rerun viewer child ({why}) is not listening on {host}:{gport}/{wport}")
+                raise OSError(f"the rerun viewer child ({why}) is not listening on {host}:{gport}/{inner}")
             self.grpc_url = f"rerun+http://{_shown(host)}:{gport}/proxy"
-            self.web_port = wport
+            self.probe = ViewerProbe(host, wport, f"http://{_shown(host)}:{inner}", self.meter)
+            self.web_port = self.probe.port
         elif cfg.viewer == "inprocess":
             gport = free_port(host, cfg.grpc_port)
             wport = free_port("0.0.0.0", cfg.web_port)
             self._server_stream = rr.RecordingStream("wekf", recording_id="wekf-server")
-            sink = rr.GrpcServerSink(bind_ip=host, port=gport, server_memory_limit=cfg.memory_limit)
+            sink = rr.GrpcServerSink(bind_ip=host, port=gport, server_memory_limit=cfg.memory_limit,
+                                     newest_first=cfg.newest_first)
             self._server_stream.set_sinks(sink)
             self.grpc_url = sink.uri
             rr.serve_web_viewer(web_port=wport, open_browser=False, connect_to=self.grpc_url)
@@ -224,7 +237,8 @@ class LiveServer:
         else:
             gport = free_port(host, cfg.grpc_port)
             self._server_stream = rr.RecordingStream("wekf", recording_id="wekf-server")
-            sink = rr.GrpcServerSink(bind_ip=host, port=gport, server_memory_limit=cfg.memory_limit)
+            sink = rr.GrpcServerSink(bind_ip=host, port=gport, server_memory_limit=cfg.memory_limit,
+                                     newest_first=cfg.newest_first)
             self._server_stream.set_sinks(sink)
             self.grpc_url = sink.uri
             self.web_port = 0
@@ -269,6 +283,8 @@ class LiveServer:
         free_port(self.config.host, self.config.panel_port)  # fails now if --host cannot be bound
         self._start_rerun()
         self.engine = self.session.engine(rerun_factory=self._stream_for, config=self.engine_config)
+        if self.config.shed and self.probe is not None:
+            self.engine.shedder = Shedder(self.meter, self.engine.config.live_log_s)
         self.engine.set_speed(self.config.speed)
         self.panel = ControlPanel(self.engine, host=self.config.host, port=self.config.panel_port,
                                   k_sigma=self.session.layout.k_sigma)
@@ -304,6 +320,10 @@ class LiveServer:
             with contextlib.suppress(Exception):
                 self._server_stream.disconnect()
             self._server_stream = None
+        if self.probe is not None:
+            with contextlib.suppress(Exception):
+                self.probe.close()
+            self.probe = None
         for proc in self._children:
             stop_process_group(proc)
         self._children = []

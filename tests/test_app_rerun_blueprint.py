@@ -67,3 +67,37 @@ def test_blueprint_plot_legends_and_error_axis():
     for tab in imu_tabs.contents:
         for view in tab.contents:
             assert prop(view, "PlotLegend", "visible") == [False]
+
+
+def test_every_plot_view_carries_a_time_axis_range():
+    """No plot takes its time axis from the data (before Play a live viewer holds only the first instant):
+    live, the IMU plots span the last 20 s up to the cursor and the error / NIS plots the last 120 s (from
+    the recording's start with history_s=None); in a file, every plot spans the whole recording."""
+    from recordings.default import default_recording
+
+    rec = default_recording()
+
+    def plots(bp):
+        right = bp.root_container.contents[1].contents
+        return right[:2], [v for tab in right[2].contents for v in tab.contents]
+
+    def axis(view):
+        rng = view.properties["TimeAxis"].view_range.as_arrow_array()
+        start, end = rng.field("start"), rng.field("end")
+        kinds = [b.type.field(b.type_codes[0].as_py()).name for b in (start, end)]
+        return kinds, rng.to_pylist()[0]
+
+    history, imu = plots(B.blueprint(rec, ("ekf", "wekf"), live=True))
+    assert len(imu) == 2 * len(rec.imus)
+    for v in imu:
+        assert axis(v) == (["CursorRelative", "CursorRelative"], {"start": -20_000_000_000, "end": 0})
+    for v in history:
+        assert axis(v) == (["CursorRelative", "CursorRelative"], {"start": -120_000_000_000, "end": 0})
+    history, _ = plots(B.blueprint(rec, ("ekf",), live=True, live_history_s=None))
+    for v in history:
+        assert axis(v) == (["Absolute", "CursorRelative"], {"start": int(rec.t_start * 1e9), "end": 0})
+    history, imu = plots(B.blueprint(rec, ("ekf",)))
+    for v in (*history, *imu):
+        assert axis(v) == (["Absolute", "Absolute"],
+                           {"start": int(rec.t_start * 1e9), "end": int(rec.t_end * 1e9)})
+        assert v.properties["TimeAxis"].zoom_lock.as_arrow_array().to_pylist() == [False]

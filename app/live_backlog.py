@@ -1,0 +1,258 @@
+"""How far the Rerun web viewer lags behind the live engine, and what the engine sheds when it lags.
+
+The viewer reports what it holds: the page ``wekf serve`` hands out runs a small probe
+(:mod:`app.viewer_probe`) that reads the wasm viewer's own state once a second (``WebHandle.
+viewer_state()``: the encoded ``GetStateResponse`` of Rerun's viewer-control API, rerun-sdk 0.41) and
+posts it back. :func:`decode_viewer_state` reads the newest time each recording holds on the ``time``
+timeline; :class:`BacklogMeter` compares it with what the engine sent, in wall seconds: the age of the
+newest data the viewer has ingested. Without a report (no viewer open, or its tab hidden) there is no
+measurement, and nothing is shed.
+
+Why shedding, and what: the viewer ingests messages only a few milliseconds per frame it draws, and a
+software-rendered viewer draws about one frame a second (docs/results/design-timings.md), so its
+backlog grows without bound once the engine sends more messages than it ingests. :func:`shed_level`
+decides (with hysteresis) how much to shed from the measured backlog; :func:`live_plan` turns the level
+into sends: fewer, larger batches first, then coarser IMU plots, then no IMU plots and no covariance
+ellipses at all. The ``.rrd`` file sink is never shed (``wekf replay`` writes every row).
+"""
+
+from __future__ import annotations
+
+import bisect
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+TIMELINE_NAME = "time"
+
+
+# --- the viewer's report (protobuf wire format, no schema needed) ----------------------------------
+
+
+def _varint(buf: bytes, i: int) -> tuple[int, int]:
+    out = shift = 0
+    while True:
+        if i >= len(buf):
+            raise ValueError("truncated varint")
+        b = buf[i]
+        i += 1
+        out |= (b & 0x7F) << shift
+        if not b & 0x80:
+            return out, i
+        shift += 7
+
+
+def wire_fields(buf: bytes) -> dict[int, list[int | bytes]]:
+    """One protobuf message's fields by number: varints as int, length-delimited fields as bytes
+    (fixed 32/64-bit fields are skipped: the viewer state has none that matter here)."""
+    out: dict[int, list[int | bytes]] = {}
+    i = 0
+    while i < len(buf):
+        key, i = _varint(buf, i)
+        num, wt = key >> 3, key & 7
+        val: int | bytes
+        if wt == 0:
+            val, i = _varint(buf, i)
+        elif wt == 2:
+            n, i = _varint(buf, i)
+            if i + n > len(buf):
+                raise ValueError("truncated field")
+            val, i = buf[i:i + n], i + n
+        elif wt == 1:
+            i += 8
+            continue
+        elif wt == 5:
+            i += 4
+            continue
+        else:
+            raise ValueError(f"unsupported wire type {wt}")
+        out.setdefault(num, []).append(val)
+    return out
+
+
+def _sub(fields: dict[int, list[int | bytes]], num: int) -> dict[int, list[int | bytes]]:
+    v = fields.get(num, [b""])[0]
+    return wire_fields(v) if isinstance(v, bytes) else {}
+
+
+def _int64(v: int) -> int:
+    return v - (1 << 64) if v >= 1 << 63 else v
+
+
+@dataclass(frozen=True)
+class ViewerRecording:
+    """One recording the viewer holds: its store id and the span it holds on ``time`` [s]."""
+
+    store_id: str
+    t_first: float | None
+    t_last: float | None
+    t_cursor: float | None  # the viewer's time cursor on ``time`` (None: elsewhere or unset)
+
+
+def decode_viewer_state(buf: bytes) -> list[ViewerRecording]:
+    """The recordings in an encoded ``GetStateResponse`` (rerun 0.41 ``viewer_control.proto``:
+    ``recordings = 3 {store_id = 1, timelines = 2 {timeline = 1 {name = 1}, time_range = 3 {start = 1,
+    end = 2}}, current_time = 3 {timeline = 1 {name = 1}, time = 3 {time = 1}}}``, times in ns).
+    Raises ``ValueError`` on a malformed message."""
+    out = []
+    for raw in wire_fields(buf).get(3, []):
+        if not isinstance(raw, bytes):
+            continue
+        rec = wire_fields(raw)
+        sid = rec.get(1, [b""])[0]
+        store_id = sid.decode("utf-8", "replace") if isinstance(sid, bytes) else ""
+        first = last = cursor = None
+        for tl_raw in rec.get(2, []):
+            if not isinstance(tl_raw, bytes):
+                continue
+            tl = wire_fields(tl_raw)
+            name = _sub(tl, 1).get(1, [b""])[0]
+            if name != TIMELINE_NAME.encode():
+                continue
+            rng = _sub(tl, 3)
+            a, b = rng.get(1, [None])[0], rng.get(2, [None])[0]
+            first = _int64(a) / 1e9 if isinstance(a, int) else None
+            last = _int64(b) / 1e9 if isinstance(b, int) else None
+        cur = _sub(rec, 3)
+        if _sub(cur, 1).get(1, [b""])[0] == TIMELINE_NAME.encode():
+            c = _sub(cur, 3).get(1, [None])[0]
+            cursor = _int64(c) / 1e9 if isinstance(c, int) else None
+        out.append(ViewerRecording(store_id, first, last, cursor))
+    return out
+
+
+# --- shedding --------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ShedPolicy:
+    """Backlog thresholds [s of wall time]: step up a level above ``up_s[level]``, step down below
+    ``down_s[level - 1]`` (hysteresis: a level is not left the moment the backlog shrinks)."""
+
+    up_s: tuple[float, ...] = (2.0, 4.0)  # level 0 -> 1 above 2 s, 1 -> 2 above 4 s
+    down_s: tuple[float, ...] = (1.0, 2.0)  # level 1 -> 0 below 1 s, 2 -> 1 below 2 s
+    stale_s: float = 5.0  # a viewer report older than this is no measurement
+
+    def __post_init__(self) -> None:
+        if len(self.up_s) != len(self.down_s) or not self.up_s:
+            raise ValueError("ShedPolicy: up_s and down_s need one threshold per level")
+        if any(not 0 <= d < u for d, u in zip(self.down_s, self.up_s, strict=True)):
+            raise ValueError("ShedPolicy: each down_s threshold must be below its up_s one")
+
+    @property
+    def max_level(self) -> int:
+        return len(self.up_s)
+
+
+def shed_level(backlog_s: float | None, level: int, policy: ShedPolicy) -> int:
+    """The shedding level after a backlog measurement (``None``: no measurement -> 0, nothing shed).
+
+    Moves at most one level per measurement, so a single slow frame does not drop everything."""
+    if backlog_s is None or backlog_s != backlog_s:  # None or NaN
+        return 0
+    level = min(max(level, 0), policy.max_level)
+    if level < policy.max_level and backlog_s > policy.up_s[level]:
+        return level + 1
+    if level > 0 and backlog_s < policy.down_s[level - 1]:
+        return level - 1
+    return level
+
+
+@dataclass(frozen=True)
+class LivePlan:
+    """What the live engine sends at a shedding level."""
+
+    level: int
+    send_every_s: float  # wall seconds between batched sends
+    imu_stride: int  # extra factor on the IMU plots' decimation (1: as configured)
+    imu_plots: bool  # send the IMU plots at all
+    ellipses: bool  # send the covariance ellipses
+
+
+def live_plan(level: int, live_log_s: float) -> LivePlan:
+    """Level 0: everything every ``live_log_s``; 1: batches twice as long, IMU plots 4x coarser;
+    2 (and above): batches four times as long, no IMU plots, no covariance ellipses. Tracks, position
+    markers, GNSS and WMINet fixes, errors, NIS and events are always sent."""
+    if level <= 0:
+        return LivePlan(0, live_log_s, 1, True, True)
+    if level == 1:
+        return LivePlan(1, 2.0 * live_log_s, 4, True, True)
+    return LivePlan(level, 4.0 * live_log_s, 1, False, False)
+
+
+# --- the meter -------------------------------------------------------------------------------------
+
+
+class BacklogMeter:
+    """Thread-safe: the engine notes what it sent (:meth:`sent`), the probe what the viewer holds
+    (:meth:`report`); :meth:`backlog_s` is the wall age of the newest data the viewer has."""
+
+    def __init__(self, policy: ShedPolicy | None = None, clock: Callable[[], float] | None = None) -> None:
+        self.policy = policy or ShedPolicy()
+        self._clock = clock or time.monotonic
+        self._lock = threading.Lock()
+        self._sent: dict[str, tuple[list[float], list[float]]] = {}  # recording id -> (t, wall)
+        self._viewer: dict[str, tuple[float, float]] = {}  # recording id -> (t_last, wall of report)
+        self.reports = 0
+
+    def sent(self, recording_id: str, t: float) -> None:
+        """The engine sent data up to recording time ``t`` of ``recording_id`` now."""
+        now = self._clock()
+        with self._lock:
+            ts, walls = self._sent.setdefault(recording_id, ([], []))
+            if not ts or t > ts[-1]:
+                ts.append(t)
+                walls.append(now)
+                if len(ts) > 4096:  # keep the last hour or so at 1 send/s
+                    del ts[:1024], walls[:1024]
+
+    def report(self, recordings: list[ViewerRecording]) -> None:
+        """A viewer's state: the newest time it holds of each recording."""
+        now = self._clock()
+        with self._lock:
+            self.reports += 1
+            for r in recordings:
+                rid = r.store_id.rsplit(":", 1)[-1]
+                if r.t_last is not None:
+                    self._viewer[rid] = (r.t_last, now)
+
+    def backlog_s(self, recording_id: str) -> float | None:
+        """Wall seconds since the engine sent the newest data the viewer holds of ``recording_id``
+        (0 when the viewer has everything sent; ``None`` without a fresh report)."""
+        now = self._clock()
+        with self._lock:
+            v = self._viewer.get(recording_id)
+            sent = self._sent.get(recording_id)
+            if v is None or sent is None or now - v[1] > self.policy.stale_s:
+                return None
+            t_view, _ = v
+            ts, walls = sent
+            i = bisect.bisect_right(ts, t_view + 1e-9)  # sends the viewer has in full
+            if i >= len(ts):
+                return 0.0
+            return max(0.0, now - walls[i])  # the first send it lacks went out this long ago
+
+
+class Shedder:
+    """The engine's side: after each live send, note it and re-plan from the measured backlog.
+
+    ``history`` keeps ``(wall time, backlog [s] or None, level)`` of every re-plan (benchmarks read it).
+    """
+
+    def __init__(self, meter: BacklogMeter, live_log_s: float) -> None:
+        self.meter = meter
+        self.live_log_s = live_log_s
+        self.plan = live_plan(0, live_log_s)
+        self.history: list[tuple[float, float | None, int]] = []
+
+    def after_send(self, recording_id: str, t_sent: float) -> LivePlan:
+        """The engine sent everything up to recording time ``t_sent``: the plan for the next sends."""
+        self.meter.sent(recording_id, t_sent)
+        backlog = self.meter.backlog_s(recording_id)
+        level = shed_level(backlog, self.plan.level, self.meter.policy)
+        if level != self.plan.level:
+            self.plan = live_plan(level, self.live_log_s)
+        if len(self.history) < 100_000:
+            self.history.append((time.time(), backlog, level))
+        return self.plan
