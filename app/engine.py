@@ -202,6 +202,7 @@ class ReplayEngine:
                        if self.rr_stream is not None else None)
         if self.logger is not None:
             self.logger.log_static()
+            self._apply_plan()
 
     # -- stepping (engine thread only)
     def _steps(self, t_from: float, t_target: float) -> list[tuple[float, bool]]:
@@ -480,6 +481,7 @@ class ReplayEngine:
         self._live = True
         if self.logger is not None:
             self.logger.hold = True
+            self._apply_plan()
         self._thread = threading.Thread(target=self._loop, name="wekf-engine", daemon=True)
         self._thread.start()
 
@@ -559,8 +561,16 @@ class ReplayEngine:
             return
         lg.flush()
         if self.shedder is not None and self.rr_stream is not None:
-            plan = self.shedder.after_send(self.rr_stream.get_recording_id(), self.t)
-            lg.imu_stride, lg.imu_plots, lg.ellipses = plan.imu_stride, plan.imu_plots, plan.ellipses
+            self.shedder.after_send(self.rr_stream.get_recording_id(), self.t)
+            self._apply_plan()
+
+    def _apply_plan(self) -> None:
+        """Set the shedder's current plan on the live logger (what the next sends carry)."""
+        lg, sh = self.logger, self.shedder
+        if lg is not None and sh is not None and self._live:
+            p = sh.plan
+            lg.imu_stride, lg.imu_plots, lg.ellipses, lg.error_rate_hz = \
+                p.imu_stride, p.imu_plots, p.ellipses, p.error_rate_hz
 
     def _flush(self) -> None:
         if self.rr_stream is not None:

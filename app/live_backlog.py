@@ -168,17 +168,19 @@ class LivePlan:
     imu_stride: int  # extra factor on the IMU plots' decimation (1: as configured)
     imu_plots: bool  # send the IMU plots at all
     ellipses: bool  # send the covariance ellipses
+    error_rate_hz: float  # rows a second of each run's error plot (the filter runs at the IMU rate)
 
 
 def live_plan(level: int, live_log_s: float) -> LivePlan:
-    """Level 0: everything every ``live_log_s``; 1: batches twice as long, IMU plots 4x coarser;
-    2 (and above): batches four times as long, no IMU plots, no covariance ellipses. Tracks, position
-    markers, GNSS and WMINet fixes, errors, NIS and events are always sent."""
+    """Level 0: everything every ``live_log_s``, the error plot at 20 Hz (a display rate; the filter
+    runs at the IMU rate); 1: batches twice as long, IMU plots 4x coarser, errors at 10 Hz; 2 (and
+    above): batches four times as long, no IMU plots, no covariance ellipses, errors at 5 Hz. Tracks,
+    position markers, GNSS and WMINet fixes, NIS and events are always sent."""
     if level <= 0:
-        return LivePlan(0, live_log_s, 1, True, True)
+        return LivePlan(0, live_log_s, 1, True, True, 20.0)
     if level == 1:
-        return LivePlan(1, 2.0 * live_log_s, 4, True, True)
-    return LivePlan(level, 4.0 * live_log_s, 1, False, False)
+        return LivePlan(1, 2.0 * live_log_s, 4, True, True, 10.0)
+    return LivePlan(level, 4.0 * live_log_s, 1, False, False, 5.0)
 
 
 # --- the meter -------------------------------------------------------------------------------------
@@ -223,16 +225,21 @@ class BacklogMeter:
         now = self._clock()
         with self._lock:
             v = self._viewer.get(recording_id)
+        if v is None or now - v[1] > self.policy.stale_s:
+            return None
+        return self.latency_s(recording_id, v[0])
+
+    def latency_s(self, recording_id: str, t_view: float) -> float | None:
+        """How long ago the engine sent the first data after recording time ``t_view`` (what a viewer
+        holding data up to ``t_view`` lacks): 0 if nothing was sent after it, ``None`` if nothing at all."""
+        now = self._clock()
+        with self._lock:
             sent = self._sent.get(recording_id)
-            if v is None or sent is None or now - v[1] > self.policy.stale_s:
+            if sent is None:
                 return None
-            t_view, _ = v
             ts, walls = sent
             i = bisect.bisect_right(ts, t_view + 1e-9)  # sends the viewer has in full
-            if i >= len(ts):
-                return 0.0
-            return max(0.0, now - walls[i])  # the first send it lacks went out this long ago
-
+            return 0.0 if i >= len(ts) else max(0.0, now - walls[i])
 
 class Shedder:
     """The engine's side: after each live send, note it and re-plan from the measured backlog.

@@ -124,6 +124,7 @@ class _Cursor:
     last_point: np.ndarray | None = None  # last track point (continuity between pieces)
     last_cov_t: float = -np.inf
     last_pos_t: float = -np.inf
+    last_err_t: float = -np.inf
 
 
 @dataclass
@@ -172,6 +173,7 @@ class RerunLogger:
     imu_stride: int = 1
     imu_plots: bool = True
     ellipses: bool = True
+    error_rate_hz: float = 0.0  # > 0: the error plot's rows decimated to this rate (0: every epoch)
     _rec_t: float = field(default=-np.inf, init=False)  # recording streams sent up to here
     _cursors: dict[str, _Cursor] = field(default_factory=dict, init=False)
 
@@ -424,8 +426,13 @@ class RerunLogger:
             ones = np.ones(m, dtype=np.int64)
             self._send(run_cov(run), t[idx], rr.LineStrips3D.columns(strips=strips).partition(ones))
             cur.last_cov_t = float(t[idx[-1]])
-        # horizontal error against GT
-        if err_t.size:
+        # horizontal error against GT (live: at most error_rate_hz rows a second, a plot's display rate)
+        if err_t.size and self.error_rate_hz > 0:
+            idx = decimate_times(err_t, self.error_rate_hz, cur.last_err_t)
+            if idx.size:
+                self._send(run_error(run), err_t[idx], rr.Scalars.columns(scalars=err[idx]))
+                cur.last_err_t = float(err_t[idx[-1]])
+        elif err_t.size:
             self._send(run_error(run), err_t, rr.Scalars.columns(scalars=err))
 
     def log_updates(self, run: str, t: np.ndarray, kind: np.ndarray, nis: np.ndarray, dof: np.ndarray,

@@ -164,7 +164,7 @@ class ServeConfig:
     # the gRPC proxy's buffer for viewers that connect late (the oldest messages are dropped beyond it;
     # static data never): bounded, so a late viewer ingests the recent window, not the whole session
     # (measured rates and the trade-off: docs/rerun-layout.md "Live stream"). A file sink is not bound.
-    memory_limit: str = "16MiB"
+    memory_limit: str = "8MiB"
     newest_first: bool = True  # a viewer that connects late gets the newest messages first
     shed: bool = True  # measure the web viewer's backlog and shed what it cannot keep up with
     # seconds of history the live top-down view, map, error and NIS plots show (None: all; see

@@ -57,10 +57,13 @@ def test_shed_level_steps_up_and_down_with_hysteresis():
 
 
 def test_live_plan_sends_less_at_each_level():
-    p0, p1, p2 = (live_plan(k, 1.0) for k in (0, 1, 2))
-    assert (p0.send_every_s, p0.imu_stride, p0.imu_plots, p0.ellipses) == (1.0, 1, True, True)
-    assert (p1.send_every_s, p1.imu_stride, p1.imu_plots, p1.ellipses) == (2.0, 4, True, True)
-    assert (p2.send_every_s, p2.imu_plots, p2.ellipses) == (4.0, False, False)
+    from dataclasses import astuple
+
+    # (level, send every [s], IMU stride, IMU plots, ellipses, error rows a second)
+    assert astuple(live_plan(0, 1.0)) == (0, 1.0, 1, True, True, 20.0)
+    assert astuple(live_plan(1, 1.0)) == (1, 2.0, 4, True, True, 10.0)
+    assert astuple(live_plan(2, 1.0)) == (2, 4.0, 1, False, False, 5.0)
+    assert astuple(live_plan(5, 0.5)) == (5, 2.0, 1, False, False, 5.0)
 
 
 class _Clock:
