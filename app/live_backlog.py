@@ -245,11 +245,13 @@ class Shedder:
     """The engine's side: after each live send, note it and re-plan from the measured backlog.
 
     ``history`` keeps ``(wall time, backlog [s] or None, level)`` of every re-plan (benchmarks read it).
+    ``enabled=False`` measures only and stays at level 0 (a diagnostic: what the viewer does unshed).
     """
 
-    def __init__(self, meter: BacklogMeter, live_log_s: float) -> None:
+    def __init__(self, meter: BacklogMeter, live_log_s: float, enabled: bool = True) -> None:
         self.meter = meter
         self.live_log_s = live_log_s
+        self.enabled = enabled
         self.plan = live_plan(0, live_log_s)
         self.history: list[tuple[float, float | None, int]] = []
 
@@ -257,7 +259,7 @@ class Shedder:
         """The engine sent everything up to recording time ``t_sent``: the plan for the next sends."""
         self.meter.sent(recording_id, t_sent)
         backlog = self.meter.backlog_s(recording_id)
-        level = shed_level(backlog, self.plan.level, self.meter.policy)
+        level = shed_level(backlog, self.plan.level, self.meter.policy) if self.enabled else 0
         if level != self.plan.level:
             self.plan = live_plan(level, self.live_log_s)
         if len(self.history) < 100_000:

@@ -166,7 +166,7 @@ class ServeConfig:
     # (measured rates and the trade-off: docs/rerun-layout.md "Live stream"). A file sink is not bound.
     memory_limit: str = "8MiB"
     newest_first: bool = True  # a viewer that connects late gets the newest messages first
-    shed: bool = True  # measure the web viewer's backlog and shed what it cannot keep up with
+    shed: bool = True  # shed what the web viewer cannot keep up with (its backlog is measured either way)
     # seconds of history the live top-down view, map, error and NIS plots show (None: all; see
     # app.rerun_blueprint.blueprint: a software-rendered viewer slows down as drawn history accumulates)
     history_s: float | None = 120.0
@@ -283,8 +283,8 @@ class LiveServer:
         free_port(self.config.host, self.config.panel_port)  # fails now if --host cannot be bound
         self._start_rerun()
         self.engine = self.session.engine(rerun_factory=self._stream_for, config=self.engine_config)
-        if self.config.shed and self.probe is not None:
-            self.engine.shedder = Shedder(self.meter, self.engine.config.live_log_s)
+        if self.probe is not None:
+            self.engine.shedder = Shedder(self.meter, self.engine.config.live_log_s, enabled=self.config.shed)
         self.engine.set_speed(self.config.speed)
         self.panel = ControlPanel(self.engine, host=self.config.host, port=self.config.panel_port,
                                   k_sigma=self.session.layout.k_sigma)

@@ -105,7 +105,12 @@ def test_shedder_escalates_while_the_viewer_falls_behind_and_recovers():
     # 4 s (4.0 itself is not above), down one level per send once it has everything
     assert [h[1] for h in sh.history] == [0.0, 0.0, 1.0, 2.0, 3.0, 3.0, 4.0, 5.0, 0.0, 0.0, 0.0, 0.0]
     assert levels == [0, 0, 0, 0, 1, 1, 1, 2, 1, 0, 0, 0]
-    assert len(sh.history) == 12
+    off = Shedder(BacklogMeter(clock=clk), live_log_s=1.0, enabled=False)
+    for k in range(1, 12):
+        clk.now += 1.0
+        off.meter.report([ViewerRecording("Recording:wekf:g0", 0.0, 0.0, None)])  # a stuck viewer
+        assert off.after_send("g0", float(k)).level == 0  # measures, never sheds
+    assert off.history[-1][1] == pytest.approx(10.0)  # lacks the send of t=1, made 10 s ago
 
 
 def test_viewer_probe_serves_the_page_with_the_probe_and_takes_reports():
