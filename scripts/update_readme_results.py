@@ -3,8 +3,11 @@
 The README's results section sits between the markers ``<!-- results:begin -->`` and
 ``<!-- results:end -->``; this script replaces it with the generating command line and the kept tables
 of each suite, verbatim, so the README never holds typed-in numbers: Tables I and II and the outages
-of the simulated suite; for the WID car the leave-one-trial-out summary and the filter-IMU spread
-(``wid-loto.md``; the single test split ``wid.md`` only when there is no LOTO result). Run it after
+of the simulated suite, plus the improvement over the EKF per GNSS seed (mean +- std over the seeds,
+computed here from ``sim.json``'s runs: per seed the average PRMSE over the test recordings, then
+:func:`app.evaluate.improvement_pct` against the EKF's of the same seed); for the WID car the
+leave-one-trial-out summary and the filter-IMU spread (``loto/wid-loto-fit-noise.md``, else
+``wid-loto.md``; the single test split ``wid.md`` only when there is no LOTO result). Run it after
 `wekf evaluate ... --out docs/results`:
 
     .venv/bin/python scripts/update_readme_results.py
@@ -12,9 +15,13 @@ of the simulated suite; for the WID car the leave-one-trial-out summary and the 
 
 from __future__ import annotations
 
+import json
+import math
 import re
 import sys
 from pathlib import Path
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
@@ -32,6 +39,37 @@ def suite_excerpt(md: str, keep: tuple[str, ...] = KEEP) -> str:
     return "\n\n".join(out).replace("### ", "#### ", 1)
 
 
+def seed_improvement(results: dict) -> str:
+    """Markdown table: per variant, the average PRMSE over the test recordings and its improvement over
+    the EKF, each per GNSS seed, then mean +- std (ddof 1) over the seeds (``results`` = a suite's json)."""
+    from app.evaluate import BASELINE, improvement_pct
+    from app.presets import PRESETS
+
+    runs = results["runs"]
+    variants = list(dict.fromkeys(r["variant"] for r in runs))
+    seeds = sorted({r["seed"] for r in runs})
+
+    def avg(v: str, s: int) -> float:
+        x = [r["prmse"] for r in runs if r["variant"] == v and r["seed"] == s]
+        return float(np.mean(x)) if x and all(math.isfinite(a) for a in x) else float("nan")
+
+    def ms(x: list[float], nd: int) -> str:
+        a = np.array([v for v in x if math.isfinite(v)])
+        return "n/a" if a.size < 2 else f"{a.mean():+.{nd}f} +- {a.std(ddof=1):.{nd}f}"
+
+    lines = [f"**Improvement vs EKF per GNSS seed** (average PRMSE over the {len(results['test'])} test "
+             f"trajectories per seed, then mean +- std over {len(seeds)} seeds; K = the R factor chosen on "
+             "validation)", "",
+             "| variant | K | PRMSE avg [m] | improvement vs EKF [%] |", "|---|---|---|---|"]
+    for v in variants:
+        p = [avg(v, s) for s in seeds]
+        imp = [improvement_pct(avg(BASELINE, s), x) for s, x in zip(seeds, p, strict=True)]
+        k = results.get("chosen_r_scale", {}).get(v)
+        lines.append(f"| {PRESETS[v].label} (`{v}`) | {'-' if k is None else f'{k:g}'} | "
+                     f"{ms(p, 2).lstrip('+')} | {ms(imp, 1)} |")
+    return "\n".join(lines)
+
+
 def main() -> int:
     readme = ROOT / "README.md"
     text = readme.read_text()
@@ -39,9 +77,12 @@ def main() -> int:
         print(f"README.md lacks the {BEGIN} / {END} markers", file=sys.stderr)
         return 1
     res = ROOT / "docs" / "results"
-    wid = ("wid-loto", KEEP_STUDY) if (res / "wid-loto.md").is_file() else ("wid", KEEP_STUDY)
-    parts = [suite_excerpt((res / f"{s}.md").read_text(), keep) for s, keep in (("sim", KEEP), wid)
-             if (res / f"{s}.md").is_file()]
+    wid = next((s for s in ("loto/wid-loto-fit-noise", "wid-loto", "wid") if (res / f"{s}.md").is_file()), "")
+    suites = (("sim", KEEP), (wid, KEEP_STUDY))
+    parts = [suite_excerpt((res / f"{s}.md").read_text(), keep) for s, keep in suites
+             if s and (res / f"{s}.md").is_file()]
+    if (res / "sim.md").is_file() and (res / "sim.json").is_file():
+        parts[0] += "\n\n" + seed_improvement(json.loads((res / "sim.json").read_text()))
     body = "\n\n".join(parts)
     new = re.sub(re.escape(BEGIN) + r".*?" + re.escape(END), lambda _: f"{BEGIN}\n{body}\n{END}", text,
                  flags=re.S)
