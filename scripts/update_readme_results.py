@@ -5,7 +5,8 @@ The README's results section sits between the markers ``<!-- results:begin -->``
 of each suite, verbatim, so the README never holds typed-in numbers: Tables I and II and the outages
 of the simulated suite, plus the improvement over the EKF per GNSS seed (mean +- std over the seeds,
 computed here from ``sim.json``'s runs: per seed the average PRMSE over the test recordings, then
-:func:`app.evaluate.improvement_pct` against the EKF's of the same seed); for the WID car the
+:func:`app.evaluate.improvement_pct` against the EKF's of the same seed), and the same improvement
+table of ``sim-heading-truth`` (the suite run with ``--heading truth``) when it exists; for the WID car the
 leave-one-trial-out summary and the filter-IMU spread (``loto/wid-loto-fit-noise.md``, else
 ``wid-loto.md``; the single test split ``wid.md`` only when there is no LOTO result). Run it after
 `wekf evaluate ... --out docs/results`:
@@ -83,6 +84,10 @@ def main() -> int:
              if s and (res / f"{s}.md").is_file()]
     if (res / "sim.md").is_file() and (res / "sim.json").is_file():
         parts[0] += "\n\n" + seed_improvement(json.loads((res / "sim.json").read_text()))
+        t_md, t_json = res / "sim-heading-truth.md", res / "sim-heading-truth.json"
+        if t_md.is_file() and t_json.is_file():
+            head = suite_excerpt(t_md.read_text(), ()).replace(")\n", ", oracle start heading)\n", 1)
+            parts.insert(1, head + "\n\n" + seed_improvement(json.loads(t_json.read_text())))
     body = "\n\n".join(parts)
     new = re.sub(re.escape(BEGIN) + r".*?" + re.escape(END), lambda _: f"{BEGIN}\n{body}\n{END}", text,
                  flags=re.S)
