@@ -99,6 +99,7 @@ class TrackerConfig:
     gap_att_rate_std: float = math.radians(10.0)  # unknown attitude rate while bridging a gap [rad/s]
     gap_tilt_std: float = math.radians(5.0)  # wheel IMU: tilt / wheel-angle sigma after re-levelling [rad]
     gap_yaw_rate_window_s: float = 0.5  # wheel IMU: the turn carried through a gap is the mean over this [s]
+    store_smoother: bool = False  # record what the RTS smoother needs per epoch (filters.smoother_store)
 
     def __post_init__(self) -> None:
         pos = {"gnss_r_scale": self.gnss_r_scale, "wminet_r_scale": self.wminet_r_scale,

@@ -43,6 +43,7 @@ from filters.mechanization import (
     mechanize_block,
     noise_covariance_rate,
 )
+from filters.smoother_store import TransitionLog
 from filters.small import dcm1, inv_small, normalize_quat1, quat_mul1, rotvec_to_quat1
 from filters.state import BG, BLOCKS, N_ERR, PHI, TILT, ImuNoise, NominalState, V, gyro_scale_step
 from filters.state import P as POS
@@ -255,6 +256,8 @@ class ESEKF:
         self.clones: list[Clone] = []
         self.notes: list[tuple[float, str]] = []  # (t, text) of repairs; the owner drains them into its log
         self._kf_cache: dict[int, KalmanFilter] = {}  # see _new_kf
+        # the smoother's recording (filters.smoother_store), attached by the owner; None: not recorded
+        self.transitions: TransitionLog | None = None
         self.kf = self._new_kf(np.asarray(P0, dtype=float))
         self.check(where="initial covariance")
 
@@ -349,7 +352,8 @@ class ESEKF:
         t = np.asarray(t, dtype=float)
         if t.size == 0:
             return
-        if self.compiled and not self.filterpy_steps:  # the whole block in one call
+        # the whole block in one call (recording the smoother's transition needs the block's Phi: split)
+        if self.compiled and not self.filterpy_steps and self.transitions is None:
             x = self.x
             try:
                 xe, self.kf.P, health = predict_block(
@@ -375,6 +379,8 @@ class ESEKF:
             res, Phi, Qd, _ = self._block_matrices(t, f_s, w_s)
             Phi_b, Q_b = compose(Phi, Qd)
             self._advance_nominal(res.p_n[-1].copy(), res.v_n[-1].copy(), res.q_end, t, f_s, w_s)
+        if self.transitions is not None:
+            self.transitions.compose(Phi_b)
         if self.filterpy_steps:
             Phi_b, Q_b = self._augment(Phi_b, Q_b)
             self.kf.predict(F=Phi_b, Q=Q_b)
@@ -386,6 +392,8 @@ class ESEKF:
         """The naive reference: mechanize and call filterpy's predict once per sample (slow)."""
         for k in range(len(t)):
             res, Phi, Qd, _ = self._block_matrices(t[k : k + 1], f_s[k : k + 1], w_s[k : k + 1])
+            if self.transitions is not None:
+                self.transitions.compose(Phi[0])
             Phi_a, Q_a = self._augment(Phi[0], Qd[0])
             self.kf.predict(F=Phi_a, Q=Q_a)
             self._advance_nominal(res.p_n[-1].copy(), res.v_n[-1].copy(), res.q_end, t[k : k + 1],
@@ -434,6 +442,8 @@ class ESEKF:
         upd = UpdateRecord(t_rec, kind, z.copy(), y, S, nis, accepted, m, gate)
         if not accepted:
             return upd
+        if self.transitions is not None:
+            self.transitions.before_injection(self.x, self.kf.P)
         self._correct(y, H, R, kind, t_rec)
         return upd
 
@@ -443,6 +453,8 @@ class ESEKF:
         (innovation ``y`` (m,), ``H`` (m, 15)): the rows the caller's per-row gate passed
         (:func:`filters.kernels.row_gate`), so one outlier (e.g. a slipping wheel) does not take the
         whole epoch with it. Nothing non-finite may be passed (the caller refuses it first)."""
+        if self.transitions is not None and keep.any():
+            self.transitions.before_injection(self.x, self.kf.P)
         if self.filterpy_steps:
             n = int(keep.sum())
             if n:
@@ -561,6 +573,8 @@ class ESEKF:
         if P.shape != (N_ERR, N_ERR):
             raise ValueError(f"ESEKF.reset: P must be {N_ERR} x {N_ERR}, got {P.shape}")
         self.drop_all_clones()
+        if self.transitions is not None:
+            self.transitions.break_chain()
         if x is not None:
             self.x = x
         self.kf.P = P
@@ -623,6 +637,10 @@ class ESEKF:
             x_new = NominalState(x.p_n + x.v_n * T, x.v_n.copy(), normalize_quat1(quat_mul1(x.q_nb, dq)),
                                  x.b_a, x.b_g)
         self.x = x_new
+        if self.transitions is not None:
+            Phi = np.eye(N_ERR)
+            Phi[POS, V] = T * np.eye(3)  # coast_covariance's transition
+            self.transitions.compose(Phi)
         self.kf.P = coast_covariance(self.kf.P, T, accel_std, att_rate_std)
         self.t = float(t)
         self.check(where="IMU gap", t=self.t)
@@ -639,6 +657,8 @@ class ESEKF:
             P[:, TILT] = 0.0
             P[TILT, TILT] = np.eye(2) * tilt_std**2
             self.kf.P = P
+            if self.transitions is not None:
+                self.transitions.zero_rows(TILT)
         self.check(where="IMU gap", t=self.t)
 
     def _diagnose(self, where: str, t: float) -> None:

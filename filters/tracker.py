@@ -50,6 +50,8 @@ from filters.measurements import ImuGeometry, Measurement, gnss_position, nhc, w
 from filters.mechanization import MechanizationSettings
 from filters.odometry import OdometryYaw
 from filters.small import dcm1
+from filters.smoother import smooth_history
+from filters.smoother_store import SmootherStore, StoreSnapshot
 from filters.state import NominalState
 from filters.wheel_epoch import OtherStreams, odometry_pair, other_streams, other_wheels, stacked_update
 from recordings.conventions import EARTH_RATE
@@ -90,6 +92,7 @@ class TrackerSnapshot:
     n_hist: int
     n_upd: int
     n_evt: int
+    smoother: StoreSnapshot | None = None
 
 
 class Tracker:
@@ -144,6 +147,8 @@ class Tracker:
             "wheel_speed": cfg.wheel_speed, "nhc": cfg.nhc, "wminet_mode": cfg.wminet_mode,
             "wminet_anchor": cfg.wminet_anchor})
         self._hist = HistoryBuffer()
+        # the RTS smoother's per-epoch rows (cfg.store_smoother), one per history epoch
+        self.smoother_store: SmootherStore | None = SmootherStore() if cfg.store_smoother else None
         self._hist_cache: History | None = None
         self._gnss_std_tab: np.ndarray | None = None  # see _gnss_std
         self.updates: list[UpdateRecord] = []
@@ -385,7 +390,8 @@ class Tracker:
     def snapshot(self) -> TrackerSnapshot:
         return TrackerSnapshot(None if self.ekf is None else self.ekf.snapshot(), self.heading.snapshot(),
                                None if self._windows is None else self._windows.snapshot(),
-                               copy.deepcopy(self._s), len(self._hist), len(self.updates), len(self.events))
+                               copy.deepcopy(self._s), len(self._hist), len(self.updates), len(self.events),
+                               None if self.smoother_store is None else self.smoother_store.snapshot())
 
     def restore(self, s: TrackerSnapshot) -> None:
         if s.ekf is None:
@@ -403,6 +409,11 @@ class Tracker:
         self._hist_cache = None
         del self.updates[s.n_upd:]
         del self.events[s.n_evt:]
+        st = self.smoother_store
+        if st is not None and s.smoother is not None:
+            st.restore(s.smoother)
+            if self.ekf is not None:
+                self.ekf.transitions = st.log
 
     @property
     def history(self) -> History:
@@ -411,6 +422,13 @@ class Tracker:
         if c is None or len(c.t) != len(self._hist):
             self._hist_cache = History(**self._hist.slice(0, len(self._hist)))
         return self._hist_cache
+
+    def smoothed_history(self) -> History:
+        """The RTS-smoothed history of the epochs so far (:func:`filters.smoother.smooth_history`; needs
+        ``TrackerConfig.store_smoother``)."""
+        if self.smoother_store is None:
+            raise ValueError("smoothing needs TrackerConfig(store_smoother=True) (nothing was recorded)")
+        return smooth_history(self.smoother_store.epochs(), self.history, self.geom)
 
     @property
     def n_epochs(self) -> int:
@@ -630,6 +648,8 @@ class Tracker:
                                and t - h.last_t < 1.0 / self.cfg.history_rate_hz - 1e-9):
                 return
         record_epoch(h, t, self.ekf.x, self.ekf.P, t - self.ekf.t, self.geom, ref)
+        if self.smoother_store is not None:
+            self.smoother_store.mark(self.ekf.x, self.ekf.P, t - self.ekf.t)
 
     # --- initialization ---------------------------------------------------------------------------
     def _initialize(self) -> None:
@@ -639,6 +659,8 @@ class Tracker:
         self.events.extend(ini.events)
         self.ekf = ESEKF(ini.x, ini.P0, t0, imu.f[k0], imu.w[k0], self.cfg.noise, self.settings,
                          self.cfg.discretization, repair_indefinite=True)
+        if self.smoother_store is not None:
+            self.ekf.transitions = self.smoother_store.log
         s = self._s
         s.i_imu = k0 + 1
         s.i_evt = int(np.searchsorted(self._ev_t, t0, side="right"))

@@ -1,0 +1,191 @@
+"""What the RTS backward pass (:mod:`filters.smoother`) needs from a forward run, recorded per epoch.
+
+Two parts:
+
+- :class:`TransitionLog`, held by the :class:`~filters.esekf.ESEKF` while recording: composes the core
+  (15 x 15) transition ``Phi`` of every covariance-growing step since the last epoch (IMU blocks, gap
+  coasts, the tilt reset after a gap; a re-initialization (:meth:`~filters.esekf.ESEKF.reset`) breaks
+  the chain) and captures the prior (the nominal state and P just before the first injection since the
+  last epoch).
+- :class:`SmootherStore`, held by the :class:`~filters.tracker.Tracker`: one row per history epoch
+  (:meth:`mark`, called right after the history row is written, so row k is history epoch k). It keeps
+  the posterior / prior nominal states (float64: ENU positions need it) and, in float32 and as packed
+  upper triangles, the posterior covariance, the prior covariance and the RTS gain
+  ``C_k = P_post_k Phi_k+1^T P_prior_k+1^-1`` (computed here in float64 from the float64 posterior of
+  the epoch before, so the float32 storage never has to be inverted). Rows live in chunks of
+  :data:`CHUNK` epochs: ~1.9 kB per epoch, no re-allocation copies as the run grows.
+
+Only the 15 core error states are recorded: stochastic clones and parameters
+(:meth:`~filters.esekf.ESEKF.add_clone`, :meth:`~filters.esekf.ESEKF.add_parameter`) are marginalized
+out (see :mod:`filters.smoother` for what that approximates).
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import numpy as np
+
+from filters.state import N_ERR, NominalState
+
+CHUNK = 4096  # epochs per storage chunk
+_IU = np.triu_indices(N_ERR)
+N_TRI = _IU[0].size  # 120 entries of a packed symmetric 15 x 15 matrix
+NOM = 17  # a nominal state as one row: p_n, v_n, q_nb, b_a, b_g; then the epoch's dt (see mark)
+
+
+def pack_sym(P: np.ndarray) -> np.ndarray:
+    """The upper triangle of a symmetric (15, 15) matrix, row-major (120,)."""
+    return P[_IU]
+
+
+def unpack_sym(a: np.ndarray) -> np.ndarray:
+    """(..., 120) packed upper triangles -> (..., 15, 15) symmetric float64 matrices."""
+    a = np.asarray(a, dtype=float)
+    out = np.zeros(a.shape[:-1] + (N_ERR, N_ERR))
+    out[..., _IU[0], _IU[1]] = a
+    out[..., _IU[1], _IU[0]] = a
+    return out
+
+
+def nominal_row(x: NominalState, dt: float = 0.0) -> np.ndarray:
+    return np.concatenate([x.p_n, x.v_n, x.q_nb, x.b_a, x.b_g, [dt]])
+
+
+def row_nominal(r: np.ndarray) -> NominalState:
+    r = np.asarray(r, dtype=float)
+    return NominalState(r[0:3].copy(), r[3:6].copy(), r[6:10].copy(), r[10:13].copy(), r[13:16].copy())
+
+
+class TransitionLog:
+    """The transition since the last epoch (see the module doc); driven by the ESEKF."""
+
+    def __init__(self) -> None:
+        self.Phi = np.eye(N_ERR)
+        self.broken = False  # a re-initialization since the last epoch: the epochs are not linked
+        self.x_prior: NominalState | None = None
+        self.P_prior: np.ndarray | None = None
+
+    def compose(self, Phi: np.ndarray) -> None:
+        """A covariance-growing step ``P <- Phi P Phi^T + Q`` (core block of ``Phi``)."""
+        self.Phi = Phi[:N_ERR, :N_ERR] @ self.Phi
+
+    def zero_rows(self, sl: slice) -> None:
+        """States re-initialized independently of the past (``Phi`` rows zero, their Q their new P)."""
+        self.Phi[sl, :] = 0.0
+
+    def break_chain(self) -> None:
+        self.broken = True
+
+    def before_injection(self, x: NominalState, P: np.ndarray) -> None:
+        """Called before every injection: the first one since the last epoch captures the prior."""
+        if self.x_prior is None:
+            self.x_prior = x
+            self.P_prior = P[:N_ERR, :N_ERR].copy()
+
+    def reset(self) -> None:
+        self.Phi = np.eye(N_ERR)
+        self.broken = False
+        self.x_prior = None
+        self.P_prior = None
+
+
+@dataclass
+class StoreSnapshot:
+    n: int
+    log: TransitionLog
+    P_last: np.ndarray | None
+
+
+@dataclass
+class SmootherEpochs:
+    """The recorded epochs as float64 arrays (what :func:`filters.smoother.smooth_epochs` takes).
+
+    Row k: ``x_post`` / ``P_post`` after epoch k's updates, ``x_prior`` / ``P_prior`` before them, and
+    ``C[k]`` the gain linking epoch k to k + 1 (``C[-1]`` is zero; zero also across a broken chain).
+    """
+
+    x_post: np.ndarray  # (N, 17): nominal_row (the last column: the epoch's dt)
+    x_prior: np.ndarray  # (N, 17)
+    P_post: np.ndarray  # (N, 15, 15)
+    P_prior: np.ndarray  # (N, 15, 15)
+    C: np.ndarray  # (N, 15, 15)
+
+    def __len__(self) -> int:
+        return int(self.x_post.shape[0])
+
+
+class SmootherStore:
+    """Per-epoch rows for the backward pass, in chunks (see the module doc)."""
+
+    def __init__(self) -> None:
+        self.n = 0
+        self.log = TransitionLog()
+        self._P_last: np.ndarray | None = None  # float64 posterior of the newest epoch (for its gain)
+        self._nom: list[np.ndarray] = []  # chunks (CHUNK, 2, 16) float64: posterior, prior
+        self._cov: list[np.ndarray] = []  # chunks (CHUNK, 2, 120) float32: posterior, prior
+        self._gain: list[np.ndarray] = []  # chunks (CHUNK, 15, 15) float32: C of the epoch before
+
+    def __len__(self) -> int:
+        return self.n
+
+    @property
+    def nbytes(self) -> int:
+        return sum(a.nbytes for a in self._nom + self._cov + self._gain)
+
+    def mark(self, x: NominalState, P: np.ndarray, dt: float) -> None:
+        """Close an epoch: posterior ``x``, ``P`` (the state just recorded in the history) and ``dt``,
+        the epoch time minus the state's (:func:`filters.history.record_epoch`'s)."""
+        log = self.log
+        P_post = np.array(P[:N_ERR, :N_ERR], dtype=float)
+        x_prior = x if log.x_prior is None else log.x_prior
+        P_prior = P_post if log.P_prior is None else log.P_prior
+        k, j = divmod(self.n, CHUNK)
+        if j == 0:
+            self._nom.append(np.empty((CHUNK, 2, NOM)))
+            self._cov.append(np.empty((CHUNK, 2, N_TRI), np.float32))
+            self._gain.append(np.zeros((CHUNK, N_ERR, N_ERR), np.float32))
+        self._nom[k][j, 0] = nominal_row(x, dt)
+        self._nom[k][j, 1] = nominal_row(x_prior)
+        self._cov[k][j, 0] = pack_sym(P_post)
+        self._cov[k][j, 1] = pack_sym(P_prior)
+        if self.n > 0 and not log.broken and self._P_last is not None:
+            # C = P_post_prev Phi^T P_prior^-1  (P_prior symmetric: solve P_prior C^T = Phi P_post_prev)
+            A = log.Phi @ self._P_last
+            try:
+                C = np.linalg.solve(P_prior, A).T
+            except np.linalg.LinAlgError:
+                C = (np.linalg.pinv(P_prior) @ A).T
+            kp, jp = divmod(self.n - 1, CHUNK)
+            self._gain[kp][jp] = C
+        self._P_last = P_post
+        self.n += 1
+        log.reset()
+
+    def epochs(self, a: int = 0, b: int | None = None) -> SmootherEpochs:
+        """Rows ``a:b`` as float64 arrays (the gain of row b - 1 is zeroed: nothing after it)."""
+        b = self.n if b is None else min(b, self.n)
+        a = min(max(0, a), b)
+        cat = (lambda chunks: np.concatenate(chunks)[a:b] if chunks else np.zeros((0,)))  # noqa: E731
+        nom, cov = cat(self._nom), cat(self._cov)
+        C = np.asarray(cat(self._gain), dtype=float)
+        if b > a:
+            C[-1] = 0.0
+        else:
+            nom, cov, C = np.zeros((0, 2, NOM)), np.zeros((0, 2, N_TRI)), np.zeros((0, N_ERR, N_ERR))
+        return SmootherEpochs(nom[:, 0].copy(), nom[:, 1].copy(), unpack_sym(cov[:, 0]),
+                              unpack_sym(cov[:, 1]), C)
+
+    def snapshot(self) -> StoreSnapshot:
+        return StoreSnapshot(self.n, copy.deepcopy(self.log),
+                             None if self._P_last is None else self._P_last.copy())
+
+    def restore(self, s: StoreSnapshot) -> None:
+        """Back to the snapshot's epochs (the rows after it are dropped, its transition log restored).
+        The gain of the snapshot's last row is recomputed when the next epoch is marked."""
+        self.n = min(self.n, s.n)
+        self._nom, self._cov, self._gain = (lst[: -(-self.n // CHUNK)] for lst in (self._nom, self._cov,
+                                                                                    self._gain))
+        self.log = copy.deepcopy(s.log)
+        self._P_last = None if s.P_last is None else s.P_last.copy()

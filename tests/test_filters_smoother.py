@@ -1,0 +1,160 @@
+"""The RTS smoother: filterpy's smoother on a linear-Gaussian model, the error-state pass on simulated
+drives (NEES inside the Monte Carlo band, smoothed error <= filtered), the recording being opt-in and
+transparent, snapshots, clones."""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+from filterpy.kalman import KalmanFilter
+
+from filters.consistency import horizontal_nees
+from filters.metrics import interp_positions, mean_chi2_bounds, prmse
+from filters.smoother import rts_linear
+from filters.smoother_store import SmootherStore, pack_sym, unpack_sym
+from filters.tracker import Tracker, TrackerConfig
+from recordings.simulate import SimConfig, simulate_with_truth
+
+_SPEC = importlib.util.spec_from_file_location(
+    "filter_consistency", Path(__file__).resolve().parents[1] / "scripts" / "filter_consistency.py")
+mc = importlib.util.module_from_spec(_SPEC)
+_SPEC.loader.exec_module(mc)  # type: ignore[union-attr]
+
+
+def _linear_run(seed: int, n: int = 200):
+    """A 2D constant-velocity filterpy KalmanFilter over noisy positions, a time-varying F (dt jitter)."""
+    rng = np.random.default_rng(seed)
+    kf = KalmanFilter(dim_x=4, dim_z=2)
+    kf.x = np.zeros((4, 1))
+    kf.P = np.diag([10.0, 10.0, 1.0, 1.0])
+    kf.H = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0]])
+    kf.R = np.eye(2) * 0.5
+    xs, Ps, xp, Pp, Fs, Qs = [], [], [], [], [], []
+    truth = np.zeros(4)
+    for k in range(n):
+        dt = 0.1 + 0.05 * rng.random()
+        F = np.eye(4)
+        F[0, 2] = F[1, 3] = dt
+        q = 0.2
+        Q = np.kron(np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]]), np.eye(2)) * q  # [x, y, vx, vy]
+        if k:
+            truth = F @ truth + rng.multivariate_normal(np.zeros(4), Q)
+            kf.predict(F=F, Q=Q)
+        xp.append(kf.x[:, 0].copy())
+        Pp.append(kf.P.copy())
+        z = truth[:2] + rng.normal(0, np.sqrt(0.5), 2)
+        if k % 7 != 3:  # some epochs without a measurement
+            kf.update(z.reshape(2, 1))
+        xs.append(kf.x[:, 0].copy())
+        Ps.append(kf.P.copy())
+        Fs.append(F)
+        Qs.append(Q)
+    return kf, *(np.array(a) for a in (xs, Ps, xp, Pp, Fs, Qs))
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_linear_smoother_equals_filterpy_rts(seed):
+    kf, xs, Ps, xp, Pp, Fs, Qs = _linear_run(seed)
+    x_ref, P_ref, _, _ = kf.rts_smoother(xs.copy(), Ps.copy(), Fs=Fs, Qs=Qs)
+    x_s, P_s = rts_linear(xs, Ps, xp, Pp, Fs)
+    np.testing.assert_allclose(x_s, x_ref, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(P_s, P_ref, rtol=0, atol=1e-9)
+    assert np.abs(x_s - xs).max() > 0.05  # the smoother moved the estimates
+    tr_s, tr_f = np.trace(P_s, axis1=1, axis2=2), np.trace(Ps, axis1=1, axis2=2)
+    assert np.all(tr_s <= tr_f + 1e-12) and np.all(tr_s[:-10] < tr_f[:-10])
+
+
+def test_packed_symmetric_round_trip():
+    A = np.random.default_rng(3).normal(size=(15, 15))
+    S = A @ A.T
+    np.testing.assert_array_equal(unpack_sym(pack_sym(S)), S)
+
+
+def _sim(seed: int, duration: float = 40.0, imu_ids: tuple[str, ...] = ("RL",), **cfg_kw):
+    model = mc.matched_imu_model()
+    rec, _ = simulate_with_truth(SimConfig(duration=duration, seed=seed, imu_ids=imu_ids, imu_errors=model))
+    cfg = dataclasses.replace(mc.matched_config(model, tuple(rec.gnss.std_n[0])), **cfg_kw)
+    return rec, cfg
+
+
+def _scores(rec, h, t_min: float):
+    k = h.t >= t_min
+    pt = interp_positions(rec.truth.t, rec.truth.p_n, h.t[k])
+    nees = horizontal_nees(h.t[k], h.p_n[k], h.P_pp[k], rec.truth.t, rec.truth.p_n)
+    return prmse(pt, h.p_n[k]), nees
+
+
+def test_recording_is_opt_in_and_does_not_change_the_filter():
+    rec, cfg = _sim(0, 20.0)
+    plain = Tracker(rec, cfg).run()
+    rec_on = Tracker(rec, dataclasses.replace(cfg, store_smoother=True)).run()
+    assert plain.smoother_store is None
+    with pytest.raises(ValueError, match="store_smoother"):
+        plain.smoothed_history()
+    for f in ("t", "p_n", "P_pp", "q_nb", "P_diag"):
+        np.testing.assert_array_equal(getattr(plain.history, f), getattr(rec_on.history, f))
+    assert len(rec_on.smoother_store) == len(rec_on.history.t)
+
+
+def test_smoothing_after_restore_equals_a_straight_run():
+    rec, cfg = _sim(1, 20.0, store_smoother=True)
+    straight = Tracker(rec, cfg).run().smoothed_history()
+    trk = Tracker(rec, cfg)
+    trk.advance_to(rec.t_start + 8.0)
+    snap = trk.snapshot()
+    trk.advance_to(rec.t_start + 15.0)
+    trk.restore(snap)
+    trk.run()
+    again = trk.smoothed_history()
+    np.testing.assert_allclose(again.p_n, straight.p_n, atol=1e-9)
+    np.testing.assert_allclose(again.P_pp, straight.P_pp, atol=1e-12)
+
+
+@pytest.mark.slow
+def test_smoothed_nees_in_band_and_error_below_filtered_over_20_seeds():
+    """20 seeds x 40 s, GNSS-only, filter matched to the simulator: the Monte Carlo mean of the smoothed
+    horizontal NEES (time-averaged over epochs after 5 s) inside the 95 % interval of a mean of 20
+    2-dof chi-square values; the smoothed PRMSE below the filtered one on every seed."""
+    n, t_min = 20, 5.0
+    nees_s, worse = [], []
+    for seed in range(n):
+        rec, cfg = _sim(seed, store_smoother=True)
+        trk = Tracker(rec, cfg).run()
+        e_f, _ = _scores(rec, trk.history, t_min)
+        e_s, ns = _scores(rec, trk.smoothed_history(), t_min)
+        nees_s.append(ns)
+        if not e_s <= e_f:
+            worse.append((seed, e_f, e_s))
+    k = min(len(x) for x in nees_s)
+    mean = float(np.nanmean(np.mean([x[:k] for x in nees_s], axis=0)))
+    lo, hi = mean_chi2_bounds(2, n)
+    assert lo < mean < hi, (lo, mean, hi)
+    assert not worse, worse
+
+
+def test_wheel_aided_run_with_odometry_clone_smooths():
+    """Wheel speed + NHC + the odometry heading clone and its bias parameter (state dim > 15 between
+    epochs): the core is smoothed (clones marginalized), finite, and no worse than the filter."""
+    rec, cfg = _sim(2, 30.0, ("RL", "RR"), wheel_speed=True, nhc=True, odometry_yaw=True, odometry_yaw_imus=("RL", "RR"),
+                    store_smoother=True)
+    trk = Tracker(rec, cfg).run()
+    assert trk.ekf is not None and trk.ekf.dim > 15  # the clone / parameter are in the filter
+    hs = trk.smoothed_history()
+    assert np.all(np.isfinite(hs.p_n)) and np.all(np.isfinite(hs.P_pp))
+    e_f, _ = _scores(rec, trk.history, 5.0)
+    e_s, _ = _scores(rec, hs, 5.0)
+    assert e_s <= e_f
+
+
+def test_store_memory_per_epoch():
+    st = SmootherStore()
+    assert st.nbytes == 0
+    rec, cfg = _sim(0, 10.0, store_smoother=True)
+    trk = Tracker(rec, cfg).run()
+    st = trk.smoother_store
+    # one chunk allocated: 2 x 17 float64 + 2 x 120 float32 + 225 float32 per epoch
+    assert st.nbytes == 4096 * (2 * 17 * 8 + 2 * 120 * 4 + 225 * 4)
