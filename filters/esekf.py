@@ -43,8 +43,8 @@ from filters.mechanization import (
     mechanize_block,
     noise_covariance_rate,
 )
-from filters.smoother_store import TransitionLog
 from filters.small import dcm1, inv_small, normalize_quat1, quat_mul1, rotvec_to_quat1
+from filters.smoother_store import TransitionLog
 from filters.state import BG, BLOCKS, N_ERR, PHI, TILT, ImuNoise, NominalState, V, gyro_scale_step
 from filters.state import P as POS
 

@@ -16,7 +16,7 @@ from filters.consistency import horizontal_nees
 from filters.metrics import interp_positions, mean_chi2_bounds, prmse
 from filters.smoother import rts_linear
 from filters.smoother_store import SmootherStore, pack_sym, unpack_sym
-from filters.tracker import Tracker, TrackerConfig
+from filters.tracker import Tracker
 from recordings.simulate import SimConfig, simulate_with_truth
 
 _SPEC = importlib.util.spec_from_file_location(
@@ -139,8 +139,8 @@ def test_smoothed_nees_in_band_and_error_below_filtered_over_20_seeds():
 def test_wheel_aided_run_with_odometry_clone_smooths():
     """Wheel speed + NHC + the odometry heading clone and its bias parameter (state dim > 15 between
     epochs): the core is smoothed (clones marginalized), finite, and no worse than the filter."""
-    rec, cfg = _sim(2, 30.0, ("RL", "RR"), wheel_speed=True, nhc=True, odometry_yaw=True, odometry_yaw_imus=("RL", "RR"),
-                    store_smoother=True)
+    rec, cfg = _sim(2, 30.0, ("RL", "RR"), wheel_speed=True, nhc=True, odometry_yaw=True,
+                    odometry_yaw_imus=("RL", "RR"), store_smoother=True)
     trk = Tracker(rec, cfg).run()
     assert trk.ekf is not None and trk.ekf.dim > 15  # the clone / parameter are in the filter
     hs = trk.smoothed_history()
