@@ -161,6 +161,8 @@ class ScoredRun:
     nis_dof: dict[str, float] = field(default_factory=dict)  # per update kind: sum NIS / sum dof
     lost: int = 0  # "filter lost" events
     aligned: int = 0  # GNSS heading alignments (first and re-alignments)
+    smoothed_prmse: float = float("nan")  # the RTS-smoothed track's (filters.smoother), same scoring
+    smoothed_tde: float = float("nan")
 
 
 @dataclass
@@ -340,6 +342,7 @@ def run_variant(
     if spec.wminet and case.displacements is None:
         raise ValueError(f"variant {variant!r} needs WMINet fixes for {recording.name!r}")
     tc = spec.tracker_config(case.imu_id, wminet_r_scale=r_scale, **cfg.tracker_options)
+    tc = replace(tc, store_smoother=True)  # the smoothed PRMSE / TDE beside the filtered ones
     trk = Tracker(recording, tc, wminet=case.displacements if spec.wminet else None)
     t_grid = score_grid(trk.t_estimates, float(recording.truth.t[-1]), cfg.eval_rate_hz)
     out_res: list[OutageResult] = []
@@ -393,6 +396,8 @@ def run_variant(
             imu=case.imu_id,
         )
     sc = score_run(trk, recording.truth, rate_hz=cfg.eval_rate_hz, hold_after_s=cfg.hold_after_s)
+    sm = score_run(trk, recording.truth, rate_hz=cfg.eval_rate_hz, hold_after_s=cfg.hold_after_s,
+                   history=trk.smoothed_history())
     assert sc.track is not None
     series = None
     if keep_series:
@@ -422,6 +427,8 @@ def run_variant(
         nis_dof=sc.nis_dof,
         lost=sc.lost,
         aligned=sc.aligned,
+        smoothed_prmse=sm.prmse,
+        smoothed_tde=sm.tde,
     )
 
 
@@ -571,7 +578,8 @@ def _std(x: Iterable[float]) -> float:
 
 
 #: The per-run figures of :class:`ScoredRun` that :func:`summary` averages per variant and recording.
-RUN_FIGURES = ("prmse", "tde", "no_estimate_s", "nees_h", "lost", "aligned")
+RUN_FIGURES = ("prmse", "tde", "no_estimate_s", "nees_h", "lost", "aligned", "smoothed_prmse",
+               "smoothed_tde")
 
 
 def summary(result: EvalResult) -> dict[str, Any]:
@@ -659,6 +667,7 @@ def markdown_tables(result: EvalResult) -> str:
 
     table("prmse", "PRMSE [m]", "Table I: PRMSE per test trajectory", 2)
     table("tde", "TDE [%]", "Table II: TDE per test trajectory", 2)
+    table("smoothed_prmse", "PRMSE [m]", "RTS-smoothed PRMSE per test trajectory (offline review)", 2)
     lines.append(f"**Monte Carlo: PRMSE mean +- std over {n_seeds} GNSS-noise seeds [m]**")
     lines.append("")
     lines.append("| PRMSE [m] | " + " | ".join(labels) + " |")

@@ -17,7 +17,7 @@ import numpy as np
 
 from filters import metrics as fm
 from filters.consistency import horizontal_nees, nis_per_kind
-from filters.history import count_tags
+from filters.history import History, count_tags
 from recordings.model import GroundTruth
 
 
@@ -37,11 +37,13 @@ class RunScore:
 
 
 def score_run(tracker: Any, truth: GroundTruth, *, t_until: float | None = None,
-              rate_hz: float = fm.SCORE_RATE_HZ, hold_after_s: float = fm.HOLD_AFTER_S) -> RunScore:
+              rate_hz: float = fm.SCORE_RATE_HZ, hold_after_s: float = fm.HOLD_AFTER_S,
+              history: History | None = None) -> RunScore:
     """Score a :class:`~filters.tracker.Tracker` (its history, updates and events so far) against
     ``truth`` from the first estimate (``t_estimates``) to the end of the truth (or ``t_until``, for a
-    live readout)."""
-    h = tracker.history
+    live readout). ``history``: score that one instead of the tracker's (its smoothed history,
+    :meth:`~filters.tracker.Tracker.smoothed_history`; NIS and events stay the tracker's)."""
+    h = tracker.history if history is None else history
     tags = count_tags(tracker.events)
     nis = {k: v.per_dof for k, v in sorted(nis_per_kind(tracker.updates).items())}
     if len(h.t) == 0 or (t_until is not None and t_until - tracker.t_estimates < 1.0 / rate_hz):
