@@ -78,7 +78,8 @@ def plot_axis(recording: Recording, trailing_s: float | None) -> Any:
 
 
 def blueprint(recording: Recording, runs: tuple[str, ...], live: bool = False,
-              live_window_s: float = 20.0, live_history_s: float | None = 120.0) -> Any:
+              live_window_s: float = 20.0, live_history_s: float | None = 120.0,
+              extra_paths: tuple[tuple[str, ...], tuple[str, ...]] = ((), ())) -> Any:
     """The default layout: top-down view (and map, as a tab) left; errors, NIS, IMU tabs, events right.
 
     ``live`` (``wekf serve``): the time panel follows the newest data (a viewer opened mid-session
@@ -89,7 +90,8 @@ def blueprint(recording: Recording, runs: tuple[str, ...], live: bool = False,
     software-rendered web viewer slower as the session goes on, while a bounded trail keeps the frame
     time flat (docs/results/design-timings.md), and a slower viewer ingests less of the live stream
     per second (see :class:`RerunLogger`) until it falls behind for good. The ``.rrd`` of
-    ``wekf replay`` shows the whole history.
+    ``wekf replay`` shows the whole history. ``extra_paths``: further (latest-at world entities, map
+    tracks), e.g. the smoothed ones (:func:`app.smooth_log.smoothed_blueprint_paths`).
     """
     import rerun.blueprint as rrb
 
@@ -111,6 +113,7 @@ def blueprint(recording: Recording, runs: tuple[str, ...], live: bool = False,
     # Tracks and fixes accumulate up to the time cursor; the ellipse and the marker show the latest row.
     overrides: dict[str, Any] = {f"/{run_cov(r)}": [latest] for r in runs}
     overrides.update({f"/{run_position(r)}": [latest] for r in runs})
+    overrides.update({f"/{p}": [latest] for p in extra_paths[0]})
     eye = rrb.EyeControls3D(
         position=[float(center[0]), float(center[1]) - 0.01 * half, 1.9 * half],
         look_target=[float(center[0]), float(center[1]), 0.0],
@@ -122,7 +125,7 @@ def blueprint(recording: Recording, runs: tuple[str, ...], live: bool = False,
     if recording.origin is not None:
         # MapView has no view-wide time range: give each accumulating entity its own.
         map_over: dict[str, Any] = {f"/{p}": [history] for p in (MAP_GT, MAP_GNSS)}
-        map_over.update({f"/{map_run(r)}": [history] for r in runs})
+        map_over.update({f"/{p}": [history] for p in (*map(map_run, runs), *extra_paths[1])})
         left.append(rrb.MapView(origin=MAP, name="map (no tiles offline)", overrides=map_over))
     imu_range: dict[str, Any] = {"time_ranges": trailing(live_window_s)} if live else {}
     plot_range: dict[str, Any] = {"time_ranges": history} if live and live_history_s is not None else {}

@@ -13,6 +13,7 @@ import shlex
 import shutil
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -74,6 +75,9 @@ def add_parser(subparsers: Any, name: str, help: str) -> argparse.ArgumentParser
     add_common_arguments(p)
     p.add_argument("--rrd", type=writable_file(".rrd"), default=None, metavar="OUT.rrd",
                    help="output file (default: out/wekf-<recording name>.rrd)")
+    p.add_argument("--smooth", action="store_true",
+                   help="also log each run's RTS-smoothed track (world/runs/<run>/smoothed, its ellipses, "
+                        "map and errors/<run>/smoothed; filters.smoother) and print its PRMSE")
     p.add_argument("--outage", type=time_window, action="append", default=[], metavar="START:END",
                    help="GNSS outage for every run from START to END seconds after the recording start "
                         "(repeatable)")
@@ -114,6 +118,10 @@ def run(args: argparse.Namespace) -> int:
     outages = merge_outages(args.outage)
     check_outages(outages, recording.duration)
     session = build_session(args, layout=layout, recording=recording)
+    smooth = bool(getattr(args, "smooth", False))
+    if smooth:  # record what the backward pass needs (opt-in: the default replay is unchanged)
+        session.specs = tuple(replace(sp, config=replace(sp.config, store_smoother=True))
+                              for sp in session.specs)
     announce_compile()
     out = Path(args.rrd) if args.rrd else Path("out") / f"wekf-{_safe(recording.name)}.rrd"
     runs = tuple(s.name for s in session.specs)
@@ -129,17 +137,45 @@ def run(args: argparse.Namespace) -> int:
             eng.set_outage(False)
         eng.run_to_end()
         holder["engine"] = eng
+        if smooth:
+            from app.smooth_log import log_smoothed_runs
 
+            t_s = time.perf_counter()
+            holder["smoothed"] = log_smoothed_runs(rr_stream, recording, eng.trackers(), layout)
+            holder["smooth_s"] = time.perf_counter() - t_s
+
+    extra = ((), ())
+    if smooth:
+        from app.smooth_log import smoothed_blueprint_paths
+
+        extra = smoothed_blueprint_paths(runs)
     summary = write_rrd(out, fill, recording_id=f"wekf-{_safe(recording.name)}",
-                        blueprint=blueprint(recording, runs))
+                        blueprint=blueprint(recording, runs, extra_paths=extra))
     wall = time.perf_counter() - t0
     st = holder["engine"].status
     for r in st.runs.values():
         print(f"  {r.name:>8}: {summary_line(r, recording.truth is not None)}")
+    if smooth:
+        print(smoothed_lines(holder["engine"].trackers(), holder["smoothed"], recording, holder["smooth_s"]))
     print(f"wrote {summary.path} ({summary.size_bytes / 1e6:.1f} MB, {len(summary.rows)} entities) in "
           f"{wall:.1f} s ({recording.duration / wall:.0f}x real time)")
     print(f"open it with:  {rerun_command()} {shlex.quote(str(summary.path))}")
     return 0
+
+
+def smoothed_lines(trackers: dict[str, Any], smoothed: dict[str, Any], recording: Any, seconds: float) -> str:
+    """One line per run: the smoothed track's PRMSE / TDE (app.scoring.score_run), and the time taken."""
+    from app.scoring import score_run
+
+    lines = []
+    for name, h in smoothed.items():
+        if recording.truth is None:
+            lines.append(f"  {name:>8}: smoothed ({len(h.t)} epochs)")
+            continue
+        sc = score_run(trackers[name], recording.truth, history=h)
+        lines.append(f"  {name:>8}: smoothed PRMSE {sc.prmse:.3f} m, TDE {sc.tde:.2f} %")
+    lines.append(f"  smoothing and its logging took {seconds:.1f} s")
+    return "\n".join(lines)
 
 
 def rerun_command() -> str:
