@@ -146,6 +146,25 @@ def rotvec_to_quat1(phi: np.ndarray) -> np.ndarray:
 
 
 @numba.njit(**NUMBA_OPTIONS)
+def quat_to_rotvec1(q: np.ndarray) -> np.ndarray:
+    """Logarithm map of one quaternion (normalized first) to a rotation vector, angle in [0, pi]
+    (:func:`recordings.conventions.quat_to_rotvec`); compiled."""
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    if q[0] < 0.0:  # the same rotation with a non-negative scalar part
+        n = -n
+    w = min(max(q[0] / n, -1.0), 1.0)
+    x, y, z = q[1] / n, q[2] / n, q[3] / n
+    s = math.sqrt(x * x + y * y + z * z)
+    if s < 1e-8:
+        k = 2.0 / (w if w != 0.0 else 1.0)
+    else:
+        k = 2.0 * math.atan2(s, w) / s
+    out = np.empty(3)
+    out[0], out[1], out[2] = k * x, k * y, k * z
+    return out
+
+
+@numba.njit(**NUMBA_OPTIONS)
 def normalize_quat1(q: np.ndarray) -> np.ndarray:
     """Unit quaternion with a non-negative scalar part; compiled."""
     w, x, y, z = q[0], q[1], q[2], q[3]

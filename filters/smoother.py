@@ -28,15 +28,13 @@ zero gain: the epochs before it are smoothed among themselves.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
-from typing import Any
-
+import numba
 import numpy as np
 
 from filters.history import History, HistoryBuffer, record_epoch
 from filters.measurements import ImuGeometry
+from filters.small import NUMBA_OPTIONS, normalize_quat1, quat_mul1, quat_to_rotvec1, rotvec_to_quat1
 from filters.smoother_store import SmootherEpochs, row_nominal
-from filters.state import NominalState, error_state, inject
 
 
 def rts_gain(P_post: np.ndarray, Phi: np.ndarray, P_prior_next: np.ndarray) -> np.ndarray:
@@ -44,25 +42,71 @@ def rts_gain(P_post: np.ndarray, Phi: np.ndarray, P_prior_next: np.ndarray) -> n
     return np.linalg.solve(P_prior_next, Phi @ P_post).T
 
 
-def rts_backward(P_post: np.ndarray, P_prior: np.ndarray, C: np.ndarray, s_last: Any,
-                 correct: Callable[[int, Any], Any]) -> Iterator[tuple[int, Any, np.ndarray]]:
-    """The backward recursion (module doc) as a generator of ``(k, s_k, P_s_k)``, k = N-1 down to 0.
+@numba.njit(**NUMBA_OPTIONS)
+def _error_row(xh: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """:func:`filters.state.error_state` on nominal rows (p, v, q, b_a, b_g): the error of ``xh``
+    relative to ``x`` (p, v estimate minus truth; psi = Log(q_hat conj(q)); biases truth minus estimate)."""
+    d = np.empty(15)
+    for i in range(6):
+        d[i] = xh[i] - x[i]
+    qc = np.empty(4)
+    qc[0], qc[1], qc[2], qc[3] = x[6], -x[7], -x[8], -x[9]
+    d[6:9] = quat_to_rotvec1(quat_mul1(xh[6:10], qc))
+    for i in range(6):
+        d[9 + i] = x[10 + i] - xh[10 + i]
+    return d
 
-    ``P_post`` / ``P_prior`` (N, n, n): epoch k after / before its updates; ``C`` (N, n, n): ``C[k]``
-    links k to k+1; ``s_last``: the smoothed (= filtered) mean of the last epoch; ``correct(k, s_next)``
-    gives ``s_k``. Yields one epoch at a time so a caller keeps only what it needs of ``P_s``.
-    """
-    N = P_post.shape[0]
-    if N == 0:
-        return
-    s, Ps = s_last, np.array(P_post[-1], dtype=float)
-    yield N - 1, s, Ps
+
+@numba.njit(**NUMBA_OPTIONS)
+def _inject_row(x: np.ndarray, dx: np.ndarray) -> np.ndarray:
+    """:func:`filters.state.inject` on a nominal row (further columns copied): p -= dp, v -= dv,
+    q = Exp(-psi) q, b += db."""
+    out = x.copy()
+    for i in range(6):
+        out[i] = x[i] - dx[i]
+    out[6:10] = normalize_quat1(quat_mul1(rotvec_to_quat1(-dx[6:9]), x[6:10]))
+    for i in range(6):
+        out[10 + i] = x[10 + i] + dx[9 + i]
+    return out
+
+
+@numba.njit(**NUMBA_OPTIONS)
+def _backward(x_post: np.ndarray, x_prior: np.ndarray, P_post: np.ndarray, P_prior: np.ndarray,
+              C: np.ndarray, manifold: bool, x_s: np.ndarray, P_s: np.ndarray) -> None:
+    """The recursion of the module doc into ``x_s`` / ``P_s`` (N, ...) (compiled; see rts_backward)."""
+    N = x_post.shape[0]
+    x_s[N - 1] = x_post[N - 1]
+    Ps = P_post[N - 1].copy()
+    P_s[N - 1] = Ps
     for k in range(N - 2, -1, -1):
         Ck = C[k]
-        s = correct(k, s)
+        if manifold:
+            x_s[k] = _inject_row(x_post[k], Ck @ _error_row(x_prior[k + 1], x_s[k + 1]))
+        else:
+            x_s[k] = x_post[k] + Ck @ (x_s[k + 1] - x_prior[k + 1])
         Ps = P_post[k] + Ck @ (Ps - P_prior[k + 1]) @ Ck.T
         Ps = 0.5 * (Ps + Ps.T)
-        yield k, s, Ps
+        P_s[k] = Ps
+
+
+def rts_backward(x_post: np.ndarray, x_prior: np.ndarray, P_post: np.ndarray, P_prior: np.ndarray,
+                 C: np.ndarray, manifold: bool, P_dtype: type = np.float64) -> tuple[np.ndarray, np.ndarray]:
+    """The backward recursion (module doc): smoothed means (N, m) and covariances (N, n, n).
+
+    Row k of ``x_post`` / ``P_post``: epoch k after its updates, of ``x_prior`` / ``P_prior``: before
+    them; ``C[k]`` links k to k+1. ``manifold``: the rows are nominal states (:func:`_error_row`,
+    :func:`_inject_row`, extra columns carried), else plain vectors. ``P_dtype``: the smoothed covariances'
+    storage (float32 bounds an hour-long run's memory; the recursion itself runs in float64).
+    """
+    x_post = np.ascontiguousarray(x_post, dtype=float)
+    N = x_post.shape[0]
+    x_s = np.empty_like(x_post)
+    P_s = np.empty((N,) + tuple(np.shape(P_post)[1:]), dtype=P_dtype)
+    if N:
+        _backward(x_post, np.ascontiguousarray(x_prior, dtype=float),
+                  np.ascontiguousarray(P_post, dtype=float), np.ascontiguousarray(P_prior, dtype=float),
+                  np.ascontiguousarray(C, dtype=float), manifold, x_s, P_s)
+    return x_s, P_s
 
 
 def rts_linear(x_post: np.ndarray, P_post: np.ndarray, x_prior: np.ndarray, P_prior: np.ndarray,
@@ -70,37 +114,18 @@ def rts_linear(x_post: np.ndarray, P_post: np.ndarray, x_prior: np.ndarray, P_pr
     """RTS smoother of a linear-Gaussian filter: means ``x_post`` / ``x_prior`` (N, n) and covariances
     (N, n, n) after / before each epoch's update, ``Phi[k]`` (N, n, n) the transition from k-1 into k
     (``Phi[0]`` unused, filterpy's ``Fs`` convention). Returns the smoothed means and covariances."""
-    x_post = np.asarray(x_post, dtype=float)
-    N = x_post.shape[0]
-    C = np.zeros_like(np.asarray(P_post, dtype=float))
-    for k in range(N - 1):
+    P_post = np.asarray(P_post, dtype=float)
+    C = np.zeros_like(P_post)
+    for k in range(P_post.shape[0] - 1):
         C[k] = rts_gain(P_post[k], Phi[k + 1], P_prior[k + 1])
-    xs, Ps = np.empty_like(x_post), np.empty_like(C)
-
-    def correct(k: int, s_next: np.ndarray) -> np.ndarray:
-        return x_post[k] + C[k] @ (s_next - x_prior[k + 1])
-
-    for k, s, P in rts_backward(np.asarray(P_post, float), np.asarray(P_prior, float), C, x_post[-1],
-                                correct):
-        xs[k], Ps[k] = s, P
-    return xs, Ps
+    return rts_backward(x_post, x_prior, P_post, P_prior, C, manifold=False)
 
 
-def smooth_epochs(ep: SmootherEpochs) -> Iterator[tuple[int, NominalState, np.ndarray]]:
-    """The error-state backward pass over recorded epochs (module doc): ``(k, x_s_k, P_s_k)`` from the
-    last epoch down to the first."""
-    if len(ep) == 0:
-        return iter(())
-
-    def correct(k: int, s_next: NominalState) -> NominalState:
-        Ck = ep.C[k]
-        x_post = row_nominal(ep.x_post[k])
-        if not Ck.any():  # chain broken (or nothing after): the filtered state
-            return x_post
-        dx = Ck @ error_state(row_nominal(ep.x_prior[k + 1]), s_next)
-        return inject(x_post, dx)
-
-    return rts_backward(ep.P_post, ep.P_prior, ep.C, row_nominal(ep.x_post[-1]), correct)
+def smooth_epochs(ep: SmootherEpochs) -> tuple[np.ndarray, np.ndarray]:
+    """The error-state backward pass over recorded epochs (module doc): smoothed nominal rows (N, 17)
+    (:func:`filters.smoother_store.row_nominal` reads one) and covariances (N, 15, 15) float32."""
+    return rts_backward(ep.x_post, ep.x_prior, ep.P_post, ep.P_prior, ep.C, manifold=True,
+                        P_dtype=np.float32)
 
 
 def smooth_history(ep: SmootherEpochs, filtered: History, geom: ImuGeometry) -> History:
@@ -110,10 +135,12 @@ def smooth_history(ep: SmootherEpochs, filtered: History, geom: ImuGeometry) -> 
     n = len(ep)
     if n != len(filtered.t):
         raise ValueError(f"the smoother recorded {n} epochs, the history has {len(filtered.t)}")
+    x_s, P_s = smooth_epochs(ep)
     buf = HistoryBuffer(max(n, 1))
-    for k, x, P in smooth_epochs(ep):  # reverse order: flipped below
-        record_epoch(buf, float(filtered.t[k]), x, P, float(ep.x_post[k, 16]), geom)
-    rows = {f: v[::-1].copy() for f, v in buf.slice(0, n).items()}
+    for k in range(n):
+        record_epoch(buf, float(filtered.t[k]), row_nominal(x_s[k]), P_s[k].astype(float),
+                     float(x_s[k, 16]), geom)
+    rows = buf.slice(0, n)
     al = np.asarray(filtered.aligning, dtype=bool)
     if al.any():
         for f in rows:

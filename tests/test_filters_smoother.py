@@ -158,3 +158,26 @@ def test_store_memory_per_epoch():
     st = trk.smoother_store
     # one chunk allocated: 2 x 17 float64 + 2 x 120 float32 + 225 float32 per epoch
     assert st.nbytes == 4096 * (2 * 17 * 8 + 2 * 120 * 4 + 225 * 4)
+
+
+def test_compiled_error_and_injection_match_the_state_conventions():
+    """The compiled row maps of the backward pass are filters.state's error_state / inject."""
+    from filterfactory import rand_state
+
+    from filters.small import quat_to_rotvec1
+    from filters.smoother import _error_row, _inject_row
+    from filters.smoother_store import nominal_row, row_nominal
+    from filters.state import error_state, inject
+    from recordings.conventions import quat_to_rotvec
+
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        a, b = rand_state(rng), rand_state(rng)
+        q = rng.normal(size=4)
+        np.testing.assert_allclose(quat_to_rotvec1(q), quat_to_rotvec(q), atol=1e-12)
+        np.testing.assert_allclose(_error_row(nominal_row(a), nominal_row(b)), error_state(a, b), atol=1e-12)
+        dx = rng.normal(scale=0.1, size=15)
+        got = row_nominal(_inject_row(nominal_row(a, 0.5), dx))
+        ref = inject(a, dx)
+        for f in ("p_n", "v_n", "q_nb", "b_a", "b_g"):
+            np.testing.assert_allclose(getattr(got, f), getattr(ref, f), atol=1e-12)

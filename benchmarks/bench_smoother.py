@@ -1,0 +1,133 @@
+"""Benchmark of the RTS smoother: its added wall time as a ratio of a replay's, and its memory.
+
+    .venv/bin/python benchmarks/bench_smoother.py [--duration 600] [--hour-s 3600] [--runs ekf,ekf-nhc]
+
+1. A simulated recording (two wheel IMUs at 120 Hz, 5 Hz GNSS; ``--duration`` s) is written to a .wekf
+   file and replayed in fresh processes exactly as a user runs it: ``wekf replay FILE --runs RUNS`` and
+   the same with ``--smooth`` (per-epoch recording in the filters, the backward pass, logging the
+   smoothed entities). Reported: both wall times and the ratio (target: + <= 30 %), plus, in
+   process, the filters' own time with and without ``store_smoother`` and the backward pass.
+2. Memory for an hour-long run (``--hour-s``): in two child processes, simulate the recording and run
+   the ``ekf-nhc`` Tracker to the end, one with ``store_smoother`` (then smoothing), one without; each
+   reports its peak RSS (``ru_maxrss``). Reported: both peaks, their difference, the store's own bytes
+   and bytes per epoch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+
+def make_recording(duration: float):
+    from recordings.simulate import periodic_dataset, simulate
+
+    cfg = dataclasses.replace(periodic_dataset("test")[0], duration=duration, imu_ids=("RL", "RR"),
+                              name=f"bench-{duration:g}s")
+    return simulate(cfg)
+
+
+def timed_replay(path: Path, runs: str, smooth: bool, out: Path) -> float:
+    cmd = [sys.executable, "-m", "app.cli", "-q", "replay", str(path), "--runs", runs, "--rrd", str(out)]
+    if smooth:
+        cmd.append("--smooth")
+    t0 = time.perf_counter()
+    subprocess.run(cmd, check=True, cwd=REPO, stdout=subprocess.DEVNULL)
+    return time.perf_counter() - t0
+
+
+def in_process(rec, runs: str) -> dict[str, float]:
+    """Filters alone (no logging) with and without the store, and the backward pass, summed over runs."""
+    from app.sources import default_imu, run_specs
+    from filters.tracker import Tracker
+
+    imu = default_imu(rec, ("RL", "RR"))
+    out = {"filter_s": 0.0, "filter_store_s": 0.0, "smooth_s": 0.0, "epochs": 0}
+    for spec in run_specs(runs.split(","), imu):
+        t0 = time.perf_counter()
+        Tracker(rec, spec.config).run()
+        out["filter_s"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        trk = Tracker(rec, dataclasses.replace(spec.config, store_smoother=True)).run()
+        out["filter_store_s"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        trk.smoothed_history()
+        out["smooth_s"] += time.perf_counter() - t0
+        out["epochs"] += trk.n_epochs
+    return out
+
+
+def memory_child(duration: float, store: bool) -> None:
+    """(child) Simulate, run ekf-nhc to the end (and smooth, with the store); print a JSON line."""
+    import resource
+
+    from app.sources import default_imu, run_specs
+    from filters.tracker import Tracker
+
+    rec = make_recording(duration)
+    rss_rec = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    spec = run_specs(["ekf-nhc"], default_imu(rec, ("RL", "RR")))[0]
+    t0 = time.perf_counter()
+    trk = Tracker(rec, dataclasses.replace(spec.config, store_smoother=store)).run()
+    t_f = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    if store:
+        trk.smoothed_history()
+    t_s = time.perf_counter() - t0
+    st = trk.smoother_store
+    print(json.dumps({"rss_after_sim_mb": rss_rec / 1024, "rss_peak_mb": resource.getrusage(
+        resource.RUSAGE_SELF).ru_maxrss / 1024, "epochs": trk.n_epochs, "store_mb": 0 if st is None else
+        st.nbytes / 1e6, "filter_s": t_f, "smooth_s": t_s}))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=600.0)
+    ap.add_argument("--hour-s", type=float, default=3600.0)
+    ap.add_argument("--runs", default="ekf,ekf-nhc")
+    ap.add_argument("--memory-child", type=float, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--store", action="store_true", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.memory_child is not None:
+        memory_child(args.memory_child, args.store)
+        return
+    from recordings import save
+
+    rec = make_recording(args.duration)
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "bench.wekf"
+        save(rec, path)
+        timed_replay(path, args.runs, False, Path(d) / "warm.rrd")  # kernel cache, file cache
+        plain = timed_replay(path, args.runs, False, Path(d) / "a.rrd")
+        smooth = timed_replay(path, args.runs, True, Path(d) / "b.rrd")
+    print(f"1. replay of {args.duration:.0f} s, runs {args.runs}: {plain:.1f} s; "
+          f"with --smooth {smooth:.1f} s (+{100 * (smooth / plain - 1):.0f} %, target <= +30 %)")
+    ip = in_process(rec, args.runs)
+    f_s, fs_s, sm_s, n = ip["filter_s"], ip["filter_store_s"], ip["smooth_s"], max(ip["epochs"], 1)
+    print(f"   in process, summed over runs ({n} epochs): filters {f_s:.2f} s, with the store {fs_s:.2f} s "
+          f"(+{100 * (fs_s / f_s - 1):.0f} %), backward pass {sm_s:.2f} s ({1e6 * sm_s / n:.0f} us/epoch)")
+    res = {}
+    for store in (False, True):
+        cmd = [sys.executable, str(Path(__file__)), "--memory-child", str(args.hour_s)] + (
+            ["--store"] if store else [])
+        line = subprocess.run(cmd, check=True, cwd=REPO, capture_output=True, text=True).stdout.strip()
+        res[store] = json.loads(line.splitlines()[-1])
+    a, b = res[False], res[True]
+    print(f"2. {args.hour_s:.0f} s recording, ekf-nhc ({b['epochs']} epochs): peak RSS "
+          f"{a['rss_peak_mb']:.0f} MB without the store, {b['rss_peak_mb']:.0f} MB with it and smoothing "
+          f"(+{b['rss_peak_mb'] - a['rss_peak_mb']:.0f} MB; after simulating: {a['rss_after_sim_mb']:.0f} MB); "
+          f"store {b['store_mb']:.0f} MB ({1e6 * b['store_mb'] / b['epochs']:.0f} B/epoch); "
+          f"filter {a['filter_s']:.1f} s / {b['filter_s']:.1f} s, smoothing {b['smooth_s']:.1f} s")
+
+
+if __name__ == "__main__":
+    main()
