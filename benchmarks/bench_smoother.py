@@ -124,7 +124,8 @@ def main() -> None:
     a, b = res[False], res[True]
     print(f"2. {args.hour_s:.0f} s recording, ekf-nhc ({b['epochs']} epochs): peak RSS "
           f"{a['rss_peak_mb']:.0f} MB without the store, {b['rss_peak_mb']:.0f} MB with it and smoothing "
-          f"(+{b['rss_peak_mb'] - a['rss_peak_mb']:.0f} MB; after simulating: {a['rss_after_sim_mb']:.0f} MB); "
+          f"(+{b['rss_peak_mb'] - a['rss_peak_mb']:.0f} MB; after simulating: "
+          f"{a['rss_after_sim_mb']:.0f} MB); "
           f"store {b['store_mb']:.0f} MB ({1e6 * b['store_mb'] / b['epochs']:.0f} B/epoch); "
           f"filter {a['filter_s']:.1f} s / {b['filter_s']:.1f} s, smoothing {b['smooth_s']:.1f} s")
 
