@@ -213,7 +213,8 @@ def study_summary(study: Study) -> dict[str, Any]:
             mean.setdefault(imu, {})[v] = {
                 "prmse": _mean(pr), "prmse_max": max((x for x in pr if math.isfinite(x)), default=math.nan),
                 "drift30_pct": _mean(r["drift30_pct"] for r in rows),
-                "nees_h": _mean(r["nees_h"] for r in rows), "n_trials": len(rows)}
+                "nees_h": _mean(r["nees_h"] for r in rows), "n_trials": len(rows),
+                "smoothed_prmse": _mean(r["smoothed_prmse"] for r in rows)}
     for v in variants:
         sp = {}
         for n in trials:
@@ -248,14 +249,16 @@ def study_markdown(study: Study, details: bool = True) -> str:
     main = "/".join(s["main_trials"])
     lines += [f"**Summary over {main}** (mean PRMSE, worst trial, mean {STUDY_OUTAGE_S:g} s drift and NEES_h"
               + (f"; {'/'.join(study.apart)} apart" if study.apart else "") + ")", "",
-              "| variant | IMU | mean PRMSE [m] | max PRMSE [m] | drift 30 s [%] | NEES_h |"
-              + "".join(f" {n} PRMSE [m] |" for n in study.apart), "|---" * (6 + len(study.apart)) + "|"]
+              "| variant | IMU | mean PRMSE [m] | max PRMSE [m] | drift 30 s [%] | NEES_h "
+              "| smoothed PRMSE [m] |"
+              + "".join(f" {n} PRMSE [m] |" for n in study.apart), "|---" * (7 + len(study.apart)) + "|"]
     for imu, per_v in s["mean"].items():
         for v, d in per_v.items():
             ap = "".join(f" {_fmt(s['trials'][n][imu][v]['prmse'])} |" for n in study.apart
                          if v in s["trials"].get(n, {}).get(imu, {}))
             lines.append(f"| {PRESETS[v].label} | {imu} | {_fmt(d['prmse'])} | {_fmt(d['prmse_max'])} | "
-                         f"{_fmt(d['drift30_pct'], 1)} | {_fmt(d['nees_h'])} |{ap}")
+                         f"{_fmt(d['drift30_pct'], 1)} | {_fmt(d['nees_h'])} | "
+                         f"{_fmt(d['smoothed_prmse'])} |{ap}")
     lines.append("")
     if len(s["imus"]) > 1:
         names = list(s["trials"])
