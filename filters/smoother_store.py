@@ -5,7 +5,7 @@ Two parts:
 - :class:`TransitionLog`, held by the :class:`~filters.esekf.ESEKF` while recording: composes the core
   (15 x 15) transition ``Phi`` of every covariance-growing step since the last epoch (IMU blocks, gap
   coasts, the tilt reset after a gap; a re-initialization (:meth:`~filters.esekf.ESEKF.reset`) breaks
-  the chain) and captures the prior (the nominal state and P just before the first injection since the
+  the chain, and so does propagation after an update within one interval) and captures the prior (the nominal state and P just before the first injection since the
   last epoch).
 - :class:`SmootherStore`, held by the :class:`~filters.tracker.Tracker`: one row per history epoch
   (:meth:`mark`, called right after the history row is written, so row k is history epoch k). It keeps
@@ -30,6 +30,7 @@ import numpy as np
 from filters.state import N_ERR, NominalState
 
 CHUNK = 4096  # epochs per storage chunk
+STORE_DTYPE = np.float32  # covariances and gains (the nominal states are float64)
 _IU = np.triu_indices(N_ERR)
 N_TRI = _IU[0].size  # 120 entries of a packed symmetric 15 x 15 matrix
 NOM = 17  # a nominal state as one row: p_n, v_n, q_nb, b_a, b_g; then the epoch's dt (see mark)
@@ -69,11 +70,19 @@ class TransitionLog:
 
     def compose(self, Phi: np.ndarray) -> None:
         """A covariance-growing step ``P <- Phi P Phi^T + Q`` (core block of ``Phi``)."""
+        self._after_update()
         self.Phi = Phi[:N_ERR, :N_ERR] @ self.Phi
 
     def zero_rows(self, sl: slice) -> None:
         """States re-initialized independently of the past (``Phi`` rows zero, their Q their new P)."""
+        self._after_update()
         self.Phi[sl, :] = 0.0
+
+    def _after_update(self) -> None:
+        """Propagation after an update within one interval (updates at epochs the history skips: while
+        the heading is being aligned) is no single predict-then-update link: the link is dropped."""
+        if self.x_prior is not None:
+            self.broken = True
 
     def break_chain(self) -> None:
         self.broken = True
@@ -144,8 +153,8 @@ class SmootherStore:
         k, j = divmod(self.n, CHUNK)
         if j == 0:
             self._nom.append(np.empty((CHUNK, 2, NOM)))
-            self._cov.append(np.empty((CHUNK, 2, N_TRI), np.float32))
-            self._gain.append(np.zeros((CHUNK, N_ERR, N_ERR), np.float32))
+            self._cov.append(np.empty((CHUNK, 2, N_TRI), STORE_DTYPE))
+            self._gain.append(np.zeros((CHUNK, N_ERR, N_ERR), STORE_DTYPE))
         self._nom[k][j, 0] = nominal_row(x, dt)
         self._nom[k][j, 1] = nominal_row(x_prior)
         self._cov[k][j, 0] = pack_sym(P_post)

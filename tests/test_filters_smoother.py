@@ -181,3 +181,32 @@ def test_compiled_error_and_injection_match_the_state_conventions():
         ref = inject(a, dx)
         for f in ("p_n", "v_n", "q_nb", "b_a", "b_g"):
             np.testing.assert_allclose(getattr(got, f), getattr(ref, f), atol=1e-12)
+
+
+def test_float32_storage_matches_float64(monkeypatch):
+    """The float32 store (packed covariances, gains computed in float64 before rounding) smooths to
+    within a micrometre and 1e-4 relative covariance of a float64 store."""
+    import filters.smoother_store as ss
+
+    rec, cfg = _sim(3, 30.0, ("RL", "RR"), wheel_speed=True, nhc=True, store_smoother=True)
+    a = Tracker(rec, cfg).run().smoothed_history()
+    monkeypatch.setattr(ss, "STORE_DTYPE", np.float64)
+    b = Tracker(rec, cfg).run().smoothed_history()
+    assert np.abs(a.p_n - b.p_n).max() < 1e-6
+    assert np.abs(a.P_pp - b.P_pp).max() < 1e-4 * np.abs(b.P_pp).max()
+
+
+def test_heading_alignment_breaks_the_chain_and_keeps_the_aligning_rows():
+    """heading='gnss': while aligning the history skips the wheel epochs (their updates fall between two
+    recorded epochs: no single link) and the alignment re-initializes the filter; the aligning rows are
+    the filtered ones, the rest is smoothed, everything finite."""
+    rec, cfg = _sim(4, 60.0, ("RL", "RR"), heading="gnss", wheel_speed=True, nhc=True, store_smoother=True)
+    trk = Tracker(rec, cfg).run()
+    h, hs = trk.history, trk.smoothed_history()
+    al = h.aligning
+    assert al.any() and (~al).sum() > 50
+    assert np.all(np.isfinite(hs.P_pp)) and np.all(np.isfinite(hs.p_n))
+    np.testing.assert_array_equal(hs.p_n[al], h.p_n[al])
+    e_f, _ = _scores(rec, h, 0.0)
+    e_s, _ = _scores(rec, hs, 0.0)
+    assert e_s < e_f
