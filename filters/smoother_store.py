@@ -5,8 +5,8 @@ Two parts:
 - :class:`TransitionLog`, held by the :class:`~filters.esekf.ESEKF` while recording: composes the core
   (15 x 15) transition ``Phi`` of every covariance-growing step since the last epoch (IMU blocks, gap
   coasts, the tilt reset after a gap; a re-initialization (:meth:`~filters.esekf.ESEKF.reset`) breaks
-  the chain, and so does propagation after an update within one interval) and captures the prior (the nominal state and P just before the first injection since the
-  last epoch).
+  the chain, and so does propagation after an update within one interval) and captures the prior
+  (the nominal state and P just before the first injection since the last epoch).
 - :class:`SmootherStore`, held by the :class:`~filters.tracker.Tracker`: one row per history epoch
   (:meth:`mark`, called right after the history row is written, so row k is history epoch k). It keeps
   the posterior / prior nominal states (float64: ENU positions need it) and, in float32 and as packed
@@ -25,13 +25,16 @@ from __future__ import annotations
 import copy
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
+from filters.small import NUMBA_OPTIONS
 from filters.state import N_ERR, NominalState
 
 CHUNK = 4096  # epochs per storage chunk
 STORE_DTYPE = np.float32  # covariances and gains (the nominal states are float64)
 _IU = np.triu_indices(N_ERR)
+_EYE = np.eye(N_ERR)
 N_TRI = _IU[0].size  # 120 entries of a packed symmetric 15 x 15 matrix
 NOM = 17  # a nominal state as one row: p_n, v_n, q_nb, b_a, b_g; then the epoch's dt (see mark)
 
@@ -48,6 +51,33 @@ def unpack_sym(a: np.ndarray) -> np.ndarray:
     out[..., _IU[0], _IU[1]] = a
     out[..., _IU[1], _IU[0]] = a
     return out
+
+
+@numba.njit(**NUMBA_OPTIONS)
+def _mark_rows(P_post: np.ndarray, P_prior: np.ndarray, Phi: np.ndarray, P_last: np.ndarray, link: bool,
+               cov_out: np.ndarray, gain_out: np.ndarray) -> None:
+    """(compiled) ``cov_out`` (2, 120) <- packed ``P_post``, ``P_prior``; with ``link`` ``gain_out``
+    <- ``C = P_last Phi^T P_prior^-1`` (solved: ``P_prior C^T = Phi P_last``)."""
+    m = 0
+    for i in range(N_ERR):
+        for j in range(i, N_ERR):
+            cov_out[0, m] = P_post[i, j]
+            cov_out[1, m] = P_prior[i, j]
+            m += 1
+    if link:
+        Ct = np.linalg.solve(P_prior, Phi @ P_last)
+        for i in range(N_ERR):
+            for j in range(N_ERR):
+                gain_out[i, j] = Ct[j, i]
+
+
+def _put_nominal(row: np.ndarray, x: NominalState, dt: float) -> None:
+    row[0:3] = x.p_n
+    row[3:6] = x.v_n
+    row[6:10] = x.q_nb
+    row[10:13] = x.b_a
+    row[13:16] = x.b_g
+    row[16] = dt
 
 
 def nominal_row(x: NominalState, dt: float = 0.0) -> np.ndarray:
@@ -94,7 +124,7 @@ class TransitionLog:
             self.P_prior = P[:N_ERR, :N_ERR].copy()
 
     def reset(self) -> None:
-        self.Phi = np.eye(N_ERR)
+        self.Phi = _EYE.copy()
         self.broken = False
         self.x_prior = None
         self.P_prior = None
@@ -155,19 +185,15 @@ class SmootherStore:
             self._nom.append(np.empty((CHUNK, 2, NOM)))
             self._cov.append(np.empty((CHUNK, 2, N_TRI), STORE_DTYPE))
             self._gain.append(np.zeros((CHUNK, N_ERR, N_ERR), STORE_DTYPE))
-        self._nom[k][j, 0] = nominal_row(x, dt)
-        self._nom[k][j, 1] = nominal_row(x_prior)
-        self._cov[k][j, 0] = pack_sym(P_post)
-        self._cov[k][j, 1] = pack_sym(P_prior)
-        if self.n > 0 and not log.broken and self._P_last is not None:
-            # C = P_post_prev Phi^T P_prior^-1  (P_prior symmetric: solve P_prior C^T = Phi P_post_prev)
-            A = log.Phi @ self._P_last
-            try:
-                C = np.linalg.solve(P_prior, A).T
-            except np.linalg.LinAlgError:
-                C = (np.linalg.pinv(P_prior) @ A).T
-            kp, jp = divmod(self.n - 1, CHUNK)
-            self._gain[kp][jp] = C
+        _put_nominal(self._nom[k][j, 0], x, dt)
+        _put_nominal(self._nom[k][j, 1], x_prior, 0.0)
+        link = self.n > 0 and not log.broken and self._P_last is not None
+        kp, jp = divmod(max(self.n - 1, 0), CHUNK)
+        try:  # packs both covariances; the gain of the epoch before (see the module doc)
+            _mark_rows(P_post, P_prior, log.Phi, P_post if self._P_last is None else self._P_last, link,
+                       self._cov[k][j], self._gain[kp][jp])
+        except np.linalg.LinAlgError:  # a singular prior: the pseudo-inverse
+            self._gain[kp][jp] = (np.linalg.pinv(P_prior) @ (log.Phi @ self._P_last)).T
         self._P_last = P_post
         self.n += 1
         log.reset()
