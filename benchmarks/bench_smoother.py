@@ -36,13 +36,19 @@ def make_recording(duration: float):
     return simulate(cfg)
 
 
-def timed_replay(path: Path, runs: str, smooth: bool, out: Path) -> float:
+def timed_replay(path: Path, runs: str, smooth: bool, out: Path) -> tuple[float, float]:
+    """Wall time and CPU time (user + system of the process and its filter workers) of one replay."""
+    import resource
+
     cmd = [sys.executable, "-m", "app.cli", "-q", "replay", str(path), "--runs", runs, "--rrd", str(out)]
     if smooth:
         cmd.append("--smooth")
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, cwd=REPO, stdout=subprocess.DEVNULL)
-    return time.perf_counter() - t0
+    wall = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
 
 
 def in_process(rec, runs: str) -> dict[str, float]:
@@ -106,11 +112,17 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / "bench.wekf"
         save(rec, path)
-        timed_replay(path, args.runs, False, Path(d) / "warm.rrd")  # kernel cache, file cache
-        plain = timed_replay(path, args.runs, False, Path(d) / "a.rrd")
-        smooth = timed_replay(path, args.runs, True, Path(d) / "b.rrd")
-    print(f"1. replay of {args.duration:.0f} s, runs {args.runs}: {plain:.1f} s; "
-          f"with --smooth {smooth:.1f} s (+{100 * (smooth / plain - 1):.0f} %, target <= +30 %)")
+        timed_replay(path, args.runs, True, Path(d) / "warm.rrd")  # kernel cache, file cache
+        # alternating, best of 3 each (a shared machine's load moves single timings by tens of %)
+        tp, ts = [], []
+        for _ in range(3):
+            tp.append(timed_replay(path, args.runs, False, Path(d) / "a.rrd"))
+            ts.append(timed_replay(path, args.runs, True, Path(d) / "b.rrd"))
+    (pw, pc), (sw, sc) = (min(x[0] for x in tp), min(x[1] for x in tp)), (min(x[0] for x in ts),
+                                                                          min(x[1] for x in ts))
+    print(f"1. replay of {args.duration:.0f} s, runs {args.runs} (best of 3): wall {pw:.1f} s, with --smooth "
+          f"{sw:.1f} s (+{100 * (sw / pw - 1):.0f} %, target <= +30 %); CPU {pc:.1f} s, with --smooth "
+          f"{sc:.1f} s (+{100 * (sc / pc - 1):.0f} %)")
     ip = in_process(rec, args.runs)
     f_s, fs_s, sm_s, n = ip["filter_s"], ip["filter_store_s"], ip["smooth_s"], max(ip["epochs"], 1)
     print(f"   in process, summed over runs ({n} epochs): filters {f_s:.2f} s, with the store {fs_s:.2f} s "
