@@ -51,23 +51,29 @@ def timed_replay(path: Path, runs: str, smooth: bool, out: Path) -> tuple[float,
     return wall, (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
 
 
-def in_process(rec, runs: str) -> dict[str, float]:
-    """Filters alone (no logging) with and without the store, and the backward pass, summed over runs."""
+def in_process(rec, runs: str, repeats: int = 3) -> dict[str, float]:
+    """CPU time of the filters alone (no logging) with and without the store, and of the backward pass,
+    summed over runs (each the best of ``repeats``, alternating: process time, not wall time, on a
+    shared machine)."""
     from app.sources import default_imu, run_specs
     from filters.tracker import Tracker
 
     imu = default_imu(rec, ("RL", "RR"))
     out = {"filter_s": 0.0, "filter_store_s": 0.0, "smooth_s": 0.0, "epochs": 0}
     for spec in run_specs(runs.split(","), imu):
-        t0 = time.perf_counter()
-        Tracker(rec, spec.config).run()
-        out["filter_s"] += time.perf_counter() - t0
-        t0 = time.perf_counter()
-        trk = Tracker(rec, dataclasses.replace(spec.config, store_smoother=True)).run()
-        out["filter_store_s"] += time.perf_counter() - t0
-        t0 = time.perf_counter()
-        trk.smoothed_history()
-        out["smooth_s"] += time.perf_counter() - t0
+        best = {"filter_s": [], "filter_store_s": [], "smooth_s": []}
+        for _ in range(repeats):
+            t0 = time.process_time()
+            Tracker(rec, spec.config).run()
+            best["filter_s"].append(time.process_time() - t0)
+            t0 = time.process_time()
+            trk = Tracker(rec, dataclasses.replace(spec.config, store_smoother=True)).run()
+            best["filter_store_s"].append(time.process_time() - t0)
+            t0 = time.process_time()
+            trk.smoothed_history()
+            best["smooth_s"].append(time.process_time() - t0)
+        for k, v in best.items():
+            out[k] += min(v)
         out["epochs"] += trk.n_epochs
     return out
 
@@ -125,8 +131,9 @@ def main() -> None:
           f"{sc:.1f} s (+{100 * (sc / pc - 1):.0f} %)")
     ip = in_process(rec, args.runs)
     f_s, fs_s, sm_s, n = ip["filter_s"], ip["filter_store_s"], ip["smooth_s"], max(ip["epochs"], 1)
-    print(f"   in process, summed over runs ({n} epochs): filters {f_s:.2f} s, with the store {fs_s:.2f} s "
-          f"(+{100 * (fs_s / f_s - 1):.0f} %), backward pass {sm_s:.2f} s ({1e6 * sm_s / n:.0f} us/epoch)")
+    print(f"   in process, CPU, summed over runs ({n} epochs): filters {f_s:.2f} s, "
+          f"with the store {fs_s:.2f} s (+{100 * (fs_s / f_s - 1):.0f} %), backward pass {sm_s:.2f} s "
+          f"({1e6 * sm_s / n:.0f} us/epoch)")
     res = {}
     for store in (False, True):
         cmd = [sys.executable, str(Path(__file__)), "--memory-child", str(args.hour_s)] + (
