@@ -9,8 +9,8 @@
    process, the filters' own time with and without ``store_smoother`` and the backward pass.
 2. Memory for an hour-long run (``--hour-s``): in two child processes, simulate the recording and run
    the ``ekf-nhc`` Tracker to the end, one with ``store_smoother`` (then smoothing), one without; each
-   reports its peak RSS (``ru_maxrss``). Reported: both peaks, their difference, the store's own bytes
-   and bytes per epoch.
+   reports its RSS after the filter and its peak (reset after simulating) above the RSS of the
+   simulated recording, the store's own bytes and bytes per epoch.
 """
 
 from __future__ import annotations
@@ -78,27 +78,39 @@ def in_process(rec, runs: str, repeats: int = 3) -> dict[str, float]:
     return out
 
 
+def _vm(field: str) -> float:
+    """A /proc/self/status figure in MB (VmRSS: now, VmHWM: the peak since the last reset)."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith(field + ":"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
 def memory_child(duration: float, store: bool) -> None:
-    """(child) Simulate, run ekf-nhc to the end (and smooth, with the store); print a JSON line."""
-    import resource
+    """(child) Simulate, run ekf-nhc to the end (and smooth, with the store); print a JSON line. The
+    peak is reset after simulating (``/proc/self/clear_refs``), so it is the filter's and smoother's."""
+    import gc
 
     from app.sources import default_imu, run_specs
     from filters.tracker import Tracker
 
     rec = make_recording(duration)
-    rss_rec = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    gc.collect()
+    rss_rec = _vm("VmRSS")
+    Path("/proc/self/clear_refs").write_text("5")  # reset the peak (VmHWM) to the current RSS
     spec = run_specs(["ekf-nhc"], default_imu(rec, ("RL", "RR")))[0]
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     trk = Tracker(rec, dataclasses.replace(spec.config, store_smoother=store)).run()
-    t_f = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    t_f = time.process_time() - t0
+    rss_f = _vm("VmRSS")
+    t0 = time.process_time()
     if store:
         trk.smoothed_history()
-    t_s = time.perf_counter() - t0
+    t_s = time.process_time() - t0
     st = trk.smoother_store
-    print(json.dumps({"rss_after_sim_mb": rss_rec / 1024, "rss_peak_mb": resource.getrusage(
-        resource.RUSAGE_SELF).ru_maxrss / 1024, "epochs": trk.n_epochs, "store_mb": 0 if st is None else
-        st.nbytes / 1e6, "filter_s": t_f, "smooth_s": t_s}))
+    print(json.dumps({"rss_after_sim_mb": rss_rec, "rss_after_filter_mb": rss_f, "rss_peak_mb": _vm("VmHWM"),
+                      "epochs": trk.n_epochs, "store_mb": 0 if st is None else st.nbytes / 1e6,
+                      "filter_s": t_f, "smooth_s": t_s}))
 
 
 def main() -> None:
@@ -106,12 +118,19 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=600.0)
     ap.add_argument("--hour-s", type=float, default=3600.0)
     ap.add_argument("--runs", default="ekf,ekf-nhc")
+    ap.add_argument("--memory-only", action="store_true", help="only part 2 (the hour-long run's memory)")
     ap.add_argument("--memory-child", type=float, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--store", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.memory_child is not None:
         memory_child(args.memory_child, args.store)
         return
+    if not args.memory_only:
+        replay_ratio(args)
+    memory(args)
+
+
+def replay_ratio(args: argparse.Namespace) -> None:
     from recordings import save
 
     rec = make_recording(args.duration)
@@ -134,6 +153,9 @@ def main() -> None:
     print(f"   in process, CPU, summed over runs ({n} epochs): filters {f_s:.2f} s, "
           f"with the store {fs_s:.2f} s (+{100 * (fs_s / f_s - 1):.0f} %), backward pass {sm_s:.2f} s "
           f"({1e6 * sm_s / n:.0f} us/epoch)")
+
+
+def memory(args: argparse.Namespace) -> None:
     res = {}
     for store in (False, True):
         cmd = [sys.executable, str(Path(__file__)), "--memory-child", str(args.hour_s)] + (
@@ -141,12 +163,14 @@ def main() -> None:
         line = subprocess.run(cmd, check=True, cwd=REPO, capture_output=True, text=True).stdout.strip()
         res[store] = json.loads(line.splitlines()[-1])
     a, b = res[False], res[True]
-    print(f"2. {args.hour_s:.0f} s recording, ekf-nhc ({b['epochs']} epochs): peak RSS "
-          f"{a['rss_peak_mb']:.0f} MB without the store, {b['rss_peak_mb']:.0f} MB with it and smoothing "
-          f"(+{b['rss_peak_mb'] - a['rss_peak_mb']:.0f} MB; after simulating: "
-          f"{a['rss_after_sim_mb']:.0f} MB); "
-          f"store {b['store_mb']:.0f} MB ({1e6 * b['store_mb'] / b['epochs']:.0f} B/epoch); "
-          f"filter {a['filter_s']:.1f} s / {b['filter_s']:.1f} s, smoothing {b['smooth_s']:.1f} s")
+    base_a, base_b = a["rss_after_sim_mb"], b["rss_after_sim_mb"]
+    fa, fb = a["rss_after_filter_mb"] - base_a, b["rss_after_filter_mb"] - base_b
+    pa, pb = a["rss_peak_mb"] - base_a, b["rss_peak_mb"] - base_b
+    print(f"2. {args.hour_s:.0f} s recording, ekf-nhc ({b['epochs']} epochs), RSS above the simulated "
+          f"recording ({base_a:.0f} MB): after the filter +{fa:.0f} MB without the store, +{fb:.0f} MB with "
+          f"it; peak with smoothing +{pb:.0f} MB (without: +{pa:.0f} MB); store {b['store_mb']:.0f} MB "
+          f"({1e6 * b['store_mb'] / b['epochs']:.0f} B/epoch); CPU: filter {a['filter_s']:.1f} s / "
+          f"{b['filter_s']:.1f} s, smoothing {b['smooth_s']:.1f} s")
 
 
 if __name__ == "__main__":

@@ -34,7 +34,8 @@ import numpy as np
 from filters.history import History, HistoryBuffer, record_epoch
 from filters.measurements import ImuGeometry
 from filters.small import NUMBA_OPTIONS, normalize_quat1, quat_mul1, quat_to_rotvec1, rotvec_to_quat1
-from filters.smoother_store import SmootherEpochs, row_nominal
+from filters.smoother_store import CHUNK, NOM, SmootherEpochs, SmootherStore, row_nominal
+from filters.state import N_ERR
 
 
 def rts_gain(P_post: np.ndarray, Phi: np.ndarray, P_prior_next: np.ndarray) -> np.ndarray:
@@ -128,14 +129,36 @@ def smooth_epochs(ep: SmootherEpochs) -> tuple[np.ndarray, np.ndarray]:
                         P_dtype=np.float32)
 
 
-def smooth_history(ep: SmootherEpochs, filtered: History, geom: ImuGeometry) -> History:
+def smooth_store(store: SmootherStore, window: int = CHUNK) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`smooth_epochs` over a whole store, ``window`` epochs at a time from the end (bounded
+    memory: only a window is unpacked to float64). Each window carries one row more, its successor,
+    whose posterior is replaced by the smoothed one already known: the recursion continues exactly
+    (up to the float32 rounding of that one covariance)."""
+    n = len(store)
+    x_s, P_s = np.empty((n, NOM)), np.empty((n, N_ERR, N_ERR), np.float32)
+    b = n
+    while b > 0:
+        a = max(0, b - window)
+        if b == n:
+            xs, Ps = smooth_epochs(store.epochs(a, b))
+        else:
+            ep = store.epochs(a, b + 1)
+            ep.x_post[-1], ep.P_post[-1] = x_s[b], P_s[b]
+            xs, Ps = smooth_epochs(ep)
+            xs, Ps = xs[:-1], Ps[:-1]
+        x_s[a:b], P_s[a:b] = xs, Ps
+        b = a
+    return x_s, P_s
+
+
+def smooth_history(store: SmootherStore, filtered: History, geom: ImuGeometry) -> History:
     """The smoothed :class:`~filters.history.History` (the filtered one's epochs and fields, from the
     smoothed states and covariances through :func:`filters.history.record_epoch`). Epochs marked
     ``aligning`` (heading unknown: positions from GNSS alone) are the filtered ones."""
-    n = len(ep)
+    n = len(store)
     if n != len(filtered.t):
         raise ValueError(f"the smoother recorded {n} epochs, the history has {len(filtered.t)}")
-    x_s, P_s = smooth_epochs(ep)
+    x_s, P_s = smooth_store(store)
     buf = HistoryBuffer(max(n, 1))
     for k in range(n):
         record_epoch(buf, float(filtered.t[k]), row_nominal(x_s[k]), P_s[k].astype(float),

@@ -199,16 +199,21 @@ class SmootherStore:
         log.reset()
 
     def epochs(self, a: int = 0, b: int | None = None) -> SmootherEpochs:
-        """Rows ``a:b`` as float64 arrays (the gain of row b - 1 is zeroed: nothing after it)."""
+        """Rows ``a:b`` as float64 arrays (the gain of row b - 1 is zeroed: nothing after it). Only the
+        chunks holding those rows are read (the backward pass walks a long run a window at a time)."""
         b = self.n if b is None else min(b, self.n)
         a = min(max(0, a), b)
-        cat = (lambda chunks: np.concatenate(chunks)[a:b] if chunks else np.zeros((0,)))  # noqa: E731
-        nom, cov = cat(self._nom), cat(self._cov)
-        C = np.asarray(cat(self._gain), dtype=float)
-        if b > a:
-            C[-1] = 0.0
-        else:
-            nom, cov, C = np.zeros((0, 2, NOM)), np.zeros((0, 2, N_TRI)), np.zeros((0, N_ERR, N_ERR))
+        if b == a:
+            z = np.zeros((0, N_ERR, N_ERR))
+            return SmootherEpochs(np.zeros((0, NOM)), np.zeros((0, NOM)), z, z.copy(), z.copy())
+
+        def rows(chunks: list[np.ndarray]) -> np.ndarray:
+            k0, k1 = a // CHUNK, (b - 1) // CHUNK
+            return np.concatenate(chunks[k0:k1 + 1])[a - k0 * CHUNK:b - k0 * CHUNK]
+
+        nom, cov = rows(self._nom), rows(self._cov)
+        C = np.asarray(rows(self._gain), dtype=float)
+        C[-1] = 0.0
         return SmootherEpochs(nom[:, 0].copy(), nom[:, 1].copy(), unpack_sym(cov[:, 0]),
                               unpack_sym(cov[:, 1]), C)
 

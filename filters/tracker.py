@@ -428,7 +428,7 @@ class Tracker:
         ``TrackerConfig.store_smoother``)."""
         if self.smoother_store is None:
             raise ValueError("smoothing needs TrackerConfig(store_smoother=True) (nothing was recorded)")
-        return smooth_history(self.smoother_store.epochs(), self.history, self.geom)
+        return smooth_history(self.smoother_store, self.history, self.geom)
 
     @property
     def n_epochs(self) -> int:

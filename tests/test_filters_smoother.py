@@ -210,3 +210,17 @@ def test_heading_alignment_breaks_the_chain_and_keeps_the_aligning_rows():
     e_f, _ = _scores(rec, h, 0.0)
     e_s, _ = _scores(rec, hs, 0.0)
     assert e_s < e_f
+
+
+def test_windowed_backward_pass_equals_one_window():
+    """smooth_store walks a long run a window at a time; windows of 37 epochs give the one-window result
+    (up to the float32 rounding of the carried covariance)."""
+    from filters.smoother import smooth_store
+
+    rec, cfg = _sim(5, 30.0, ("RL", "RR"), wheel_speed=True, nhc=True, store_smoother=True)
+    st = Tracker(rec, cfg).run().smoother_store
+    x1, P1 = smooth_store(st, window=len(st))
+    x2, P2 = smooth_store(st, window=37)
+    assert len(st) > 5 * 37
+    np.testing.assert_allclose(x2, x1, atol=1e-6)
+    np.testing.assert_allclose(P2, P1, atol=1e-6 * np.abs(P1).max())
