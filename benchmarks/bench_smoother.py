@@ -7,10 +7,10 @@
    the same with ``--smooth`` (per-epoch recording in the filters, the backward pass, logging the
    smoothed entities). Reported: both wall times and the ratio (target: + <= 30 %), plus, in
    process, the filters' own time with and without ``store_smoother`` and the backward pass.
-2. Memory for an hour-long run (``--hour-s``): in two child processes, simulate the recording and run
-   the ``ekf-nhc`` Tracker to the end, one with ``store_smoother`` (then smoothing), one without; each
-   reports its RSS after the filter and its peak (reset after simulating) above the RSS of the
-   simulated recording, the store's own bytes and bytes per epoch.
+2. Memory for an hour-long run (``--hour-s``): simulated and saved once; in two child processes,
+   load it and run the ``ekf-nhc`` Tracker to the end, one with ``store_smoother`` (then smoothing),
+   one without; each reports its RSS after the filter and its peak (reset after loading) above the RSS of the loaded
+   recording, the store's own bytes and bytes per epoch.
 """
 
 from __future__ import annotations
@@ -86,15 +86,16 @@ def _vm(field: str) -> float:
     return float("nan")
 
 
-def memory_child(duration: float, store: bool) -> None:
-    """(child) Simulate, run ekf-nhc to the end (and smooth, with the store); print a JSON line. The
-    peak is reset after simulating (``/proc/self/clear_refs``), so it is the filter's and smoother's."""
+def memory_child(path: str, store: bool) -> None:
+    """(child) Load the recording, run ekf-nhc to the end (and smooth, with the store); print a JSON
+    line. The peak is reset after loading (``/proc/self/clear_refs``): it is the filter's and smoother's."""
     import gc
 
     from app.sources import default_imu, run_specs
     from filters.tracker import Tracker
+    from recordings.io import load
 
-    rec = make_recording(duration)
+    rec = load(path)
     gc.collect()
     rss_rec = _vm("VmRSS")
     Path("/proc/self/clear_refs").write_text("5")  # reset the peak (VmHWM) to the current RSS
@@ -119,7 +120,7 @@ def main() -> None:
     ap.add_argument("--hour-s", type=float, default=3600.0)
     ap.add_argument("--runs", default="ekf,ekf-nhc")
     ap.add_argument("--memory-only", action="store_true", help="only part 2 (the hour-long run's memory)")
-    ap.add_argument("--memory-child", type=float, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--memory-child", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--store", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.memory_child is not None:
@@ -156,17 +157,22 @@ def replay_ratio(args: argparse.Namespace) -> None:
 
 
 def memory(args: argparse.Namespace) -> None:
+    from recordings import save
+
     res = {}
-    for store in (False, True):
-        cmd = [sys.executable, str(Path(__file__)), "--memory-child", str(args.hour_s)] + (
-            ["--store"] if store else [])
-        line = subprocess.run(cmd, check=True, cwd=REPO, capture_output=True, text=True).stdout.strip()
-        res[store] = json.loads(line.splitlines()[-1])
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "hour.wekf"
+        save(make_recording(args.hour_s), path)
+        for store in (False, True):
+            cmd = [sys.executable, str(Path(__file__)), "--memory-child", str(path)] + (
+                ["--store"] if store else [])
+            line = subprocess.run(cmd, check=True, cwd=REPO, capture_output=True, text=True).stdout.strip()
+            res[store] = json.loads(line.splitlines()[-1])
     a, b = res[False], res[True]
     base_a, base_b = a["rss_after_sim_mb"], b["rss_after_sim_mb"]
     fa, fb = a["rss_after_filter_mb"] - base_a, b["rss_after_filter_mb"] - base_b
     pa, pb = a["rss_peak_mb"] - base_a, b["rss_peak_mb"] - base_b
-    print(f"2. {args.hour_s:.0f} s recording, ekf-nhc ({b['epochs']} epochs), RSS above the simulated "
+    print(f"2. {args.hour_s:.0f} s recording, ekf-nhc ({b['epochs']} epochs), RSS above the loaded "
           f"recording ({base_a:.0f} MB): after the filter +{fa:.0f} MB without the store, +{fb:.0f} MB with "
           f"it; peak with smoothing +{pb:.0f} MB (without: +{pa:.0f} MB); store {b['store_mb']:.0f} MB "
           f"({1e6 * b['store_mb'] / b['epochs']:.0f} B/epoch); CPU: filter {a['filter_s']:.1f} s / "
