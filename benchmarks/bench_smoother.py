@@ -9,8 +9,8 @@
    process, the filters' own time with and without ``store_smoother`` and the backward pass.
 2. Memory for an hour-long run (``--hour-s``): simulated and saved once; in two child processes,
    load it and run the ``ekf-nhc`` Tracker to the end, one with ``store_smoother`` (then smoothing),
-   one without; each reports its RSS after the filter and its peak (reset after loading) above the RSS of the loaded
-   recording, the store's own bytes and bytes per epoch.
+   one without; each reports its RSS after the filter and its peak (reset after loading) above the
+   RSS of the loaded recording, the store's own bytes and bytes per epoch.
 """
 
 from __future__ import annotations
