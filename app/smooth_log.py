@@ -2,8 +2,8 @@
 
 The smoothed history (:meth:`filters.tracker.Tracker.smoothed_history`) exists only once a run has
 been filtered to its end, so it is logged in one go after the replay, through ``send_columns`` on the
-same stream and timeline as :mod:`app.rerun_log` (reusing :mod:`app.rerun_paths`' pure helpers). Entities (documented
-in docs/rerun-layout.md):
+same stream and timeline as :mod:`app.rerun_log` (reusing :mod:`app.rerun_paths`' pure helpers).
+Entities (documented in docs/rerun-layout.md):
 
 - ``world/runs/<run>/smoothed``: the smoothed reference-point track, 1 s line-strip pieces;
 - ``world/runs/<run>/smoothed/cov``: its k-sigma horizontal covariance ellipses (latest-at in the
