@@ -18,20 +18,19 @@ from typing import Any
 
 from recordings.model import Recording, to_jsonable
 
-from .evaluate import (
+from . import tasks
+from .eval_tables import (
     RUN_FIGURES,
-    Case,
-    EvalConfig,
-    EvalResult,
     _fmt,
     _mean,
     _write_triplet,
-    evaluate,
     markdown_tables,
     results_csv,
     results_json,
     summary,
 )
+from .evaluate import Case, EvalConfig, EvalResult, evaluate
+from .executor import Executor, SerialExecutor, Task
 from .presets import PRESETS
 
 log = logging.getLogger(__name__)
@@ -130,6 +129,7 @@ def evaluate_imus(
     chosen_r: Mapping[str, float] | None = None,
     title: str = "",
     fold: Fold | None = None,
+    executor: Executor | None = None,
 ) -> list[StudyPart]:
     """:func:`evaluate` once per filter IMU; ``make_cases(imu) -> (test, val)`` builds its cases."""
     if not imus or len(set(imus)) != len(imus):
@@ -141,9 +141,17 @@ def evaluate_imus(
         if bad:
             raise ValueError(f"cases {bad} do not mechanize {imu!r}")
         t = f"{title}, filter IMU {imu}" if title else f"filter IMU {imu}"
-        parts.append(StudyPart(imu, evaluate(test, val, cfg, progress=progress, chosen_r=chosen_r, title=t),
-                               fold))
+        parts.append(StudyPart(imu, evaluate(test, val, cfg, progress=progress, chosen_r=chosen_r, title=t,
+                                             executor=executor), fold))
     return parts
+
+
+def train_networks(ex: Executor, train_sets: Sequence[tuple[str, Sequence[Recording]]],
+                   train_network: Callable[[list[Recording]], Any], progress: bool = False) -> list[Any]:
+    """One network per ``(what, recordings)``, each training one task on ``ex``, side by side."""
+    return ex.map([Task(f"train a network on {'/'.join(r.name for r in recs)} ({what})", tasks.train_network,
+                        tuple(ex.share(r) for r in recs), {"train": train_network})
+                   for what, recs in train_sets], desc="trainings", progress=progress)
 
 
 def run_loto(
@@ -155,28 +163,40 @@ def run_loto(
     make_case: Callable[[Recording, Any, str], Case],
     progress: bool = True,
     title: str = "",
+    executor: Executor | None = None,
 ) -> list[StudyPart]:
     """Leave-one-trial-out over ``trials`` (id -> recording): per fold, ``train_network`` on the fold's
     ``fit`` (the validation network, R chosen on ``val``) and on its ``train`` trials (the tested
     network; both only when a WMINet variant is evaluated, each reused for every IMU, seed and
     variant), the noise tuning :func:`fold_tracker_options` on ``train``, then every IMU on the test
-    trial. ``make_case(recording, network or None, imu)``."""
+    trial. ``make_case(recording, network or None, imu)``. Every fold's trainings and noise fits are
+    tasks on ``executor`` (default serial) side by side; then the folds' evaluations, each one of tasks.
+    """
     wminet = any(PRESETS[v].wminet for v in cfg.variants)
+    ex = executor or SerialExecutor()
+    folds = loto_folds(list(trials))
+    nets: list[Any] = [None] * (2 * len(folds))
+    if wminet:
+        nets = train_networks(ex, [(f"fold {f.test}: {what}", fold_only(trials, names, f)) for f in folds
+                                   for what, names in (("validation network", f.fit), ("tested", f.train))],
+                              train_network, progress)
+    fits = ex.map([Task(f"noise fit of fold {f.test} ({imu})", tasks.fold_options,
+                        tuple(ex.share(r) for r in fold_only(trials, f.train, f)),
+                        {"imu": imu, "cfg": cfg, "fit": fold_tracker_options})
+                   for f in folds for imu in imus], desc="fold fits", progress=progress and cfg.fit_noise)
     parts: list[StudyPart] = []
-    for fold in loto_folds(list(trials)):
-        train = fold_only(trials, fold.train, fold)
-        m_val = train_network(fold_only(trials, fold.fit, fold)) if wminet else None
-        m_fin = train_network(train) if wminet else None
+    for i, fold in enumerate(folds):
+        m_val, m_fin = nets[2 * i], nets[2 * i + 1]
 
         def cases(imu: str, fold: Fold = fold, m_val: Any = m_val, m_fin: Any = m_fin) -> tuple[list, list]:
             return ([make_case(trials[fold.test], m_fin, imu)],
                     [make_case(trials[n], m_val, imu) for n in fold.val])
 
-        for imu in imus:
-            fcfg = replace(cfg, tracker_options=fold_tracker_options(train, imu, cfg))
+        for j, imu in enumerate(imus):
+            fcfg = replace(cfg, tracker_options=fits[i * len(imus) + j])
             t = (f"{title}: test {fold.test} (trained on {'/'.join(fold.train)}, R chosen on "
                  f"{'/'.join(fold.val)})")
-            parts += evaluate_imus(cases, [imu], fcfg, progress=progress, title=t, fold=fold)
+            parts += evaluate_imus(cases, [imu], fcfg, progress=progress, title=t, fold=fold, executor=ex)
     return parts
 
 

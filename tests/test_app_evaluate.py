@@ -10,6 +10,7 @@ import math
 import numpy as np
 import pytest
 
+from app.eval_tables import markdown_tables, write_results
 from app.evaluate import (
     Case,
     EvalConfig,
@@ -17,13 +18,11 @@ from app.evaluate import (
     choose_r_scale,
     evaluate,
     improvement_pct,
-    markdown_tables,
     outage_drift,
     outage_windows,
     regnss,
     select_r_scales,
     truth_displacements,
-    write_results,
 )
 from app.presets import PRESETS
 from filters.metrics import ScoredTrack
@@ -206,7 +205,8 @@ def test_pipeline_tiny_sim_tables_with_numbers(tiny_recs: tuple, tmp_path) -> No
 
 
 def test_diverged_runs_are_counted_not_averaged() -> None:
-    from app.evaluate import EvalResult, OutageResult, summary
+    from app.eval_tables import summary
+    from app.evaluate import EvalResult, OutageResult
 
     cfg = EvalConfig(variants=("ekf", "wekf"), seeds=2, outage_lengths=(10.0,))
     inf = float("inf")

@@ -50,7 +50,8 @@ def loto(monkeypatch: pytest.MonkeyPatch) -> tuple[Study, dict[str, list]]:
     trials = {n: SimpleNamespace(name=f"wid-{n}", truth=SimpleNamespace(t=np.array([0.0, 200.0])))
               for n in TRIALS}
 
-    def select(val_cases: Any, cfg: EvalConfig, *, test_names: Any = (), progress: bool = False) -> Any:
+    def select(val_cases: Any, cfg: EvalConfig, *, test_names: Any = (), progress: bool = False,
+               **kw: Any) -> Any:
         seen["val"].append(({c.name for c in val_cases}, set(test_names)))
         return {"wekf": 10.0}, []
 

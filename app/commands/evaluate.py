@@ -35,9 +35,11 @@ import shlex
 import sys
 import time
 from dataclasses import asdict
+from functools import partial
 from pathlib import Path
 from typing import Any
 
+from app.executor import EXECUTORS
 from app.presets import PRESETS
 
 log = logging.getLogger("wekf.evaluate")
@@ -134,7 +136,16 @@ def add_parser(sub: Any, name: str, help: str) -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=Path("evaluation"), help="results folder (md, json, csv, rrd)")
     p.add_argument("--figures", type=Path, default=None, help="figure folder (default: <out>)")
     p.add_argument("--no-rrd", action="store_true", help="do not write the .rrd of the error series")
-    p.add_argument("--threads", type=int, default=1, help="torch CPU threads (1)")
+    p.add_argument("--executor", choices=EXECUTORS, default="process",
+                   help="how the tasks (each variant x recording x seed x K, each network training) run: "
+                        "serial (this process), process (default: a local process pool) or ray (Ray tasks; "
+                        "pip install -e '.[ray]'); the results are identical")
+    p.add_argument("--workers", type=int, default=None,
+                   help="processes (process) or local Ray CPUs (ray, no --ray-address); default: all cores")
+    p.add_argument("--ray-address", default=None,
+                   help="with --executor ray: join this Ray cluster (e.g. auto, or ray://head:10001) instead "
+                        "of starting a local Ray")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads of this process (1)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     return p
 
@@ -220,7 +231,7 @@ def _outputs(
 ) -> list[Path]:
     """The suite's files: tables of ``result`` (or of ``study``, whose first part is ``result``), the
     error figure and .rrd of ``cases[0]``."""
-    from app.evaluate import plot_error_figure, write_error_rrd, write_results
+    from app.eval_tables import plot_error_figure, write_error_rrd, write_results
     from app.study import write_study
 
     minutes = (time.monotonic() - getattr(args, "_t_suite", time.monotonic())) / 60.0
@@ -241,7 +252,8 @@ def _outputs(
 
 
 def run_sim(args: argparse.Namespace, command: str) -> Any:
-    from app.evaluate import evaluate, markdown_tables
+    from app.eval_tables import markdown_tables
+    from app.evaluate import evaluate
     from recordings.gnss_model import GNSS_PAPER_LIKE, GnssErrorModel
     from recordings.simulate import periodic_dataset, simulate
 
@@ -263,7 +275,7 @@ def run_sim(args: argparse.Namespace, command: str) -> Any:
         f"Simulated periodic test trajectories (GNSS 5 Hz white, sigma_h {gnss.sigma_h:g} m; "
         f"WMINet frame {model.config.frame if model else '-'})"
     )
-    res = evaluate(test, val, cfg, progress=not args.no_progress, title=title)
+    res = evaluate(test, val, cfg, progress=not args.no_progress, title=title, executor=args._executor)
     extra = {
         "command": command,
         "checkpoint": meta.get("path"),
@@ -294,7 +306,7 @@ def _wid_train(recs: list[Any], frame: str, epochs: int, seed: int, progress: bo
 
 def run_wid(args: argparse.Namespace, command: str) -> Any:
     from app.evaluate import Case
-    from app.study import Study, evaluate_imus, run_loto, study_markdown
+    from app.study import Study, evaluate_imus, run_loto, study_markdown, train_networks
     from recordings.gnss_model import GnssErrorModel
     from recordings.io import load
 
@@ -321,8 +333,9 @@ def run_wid(args: argparse.Namespace, command: str) -> Any:
     cfg = _eval_config(args, gnss)
     wminet = any(PRESETS[v].wminet for v in cfg.variants)
 
-    def train_net(rs: list[Any]) -> Any:
-        return _wid_train(rs, args.wid_frame, args.wid_epochs, 0, progress)
+    # one training = one task; picklable (a process / Ray runs it), its bar only in this process
+    train_net = partial(_wid_train, frame=args.wid_frame, epochs=args.wid_epochs, seed=0,
+                        progress=progress and args._executor.kind == "serial")
 
     what = (f"GNSS = RTK degraded to sigma_h {args.wid_sigma:g} m, 5 Hz white; heading {args.heading}; "
             f"filter IMUs {'/'.join(imus)}")
@@ -331,7 +344,7 @@ def run_wid(args: argparse.Namespace, command: str) -> Any:
     apart = tuple(f"wid-{n}" for n in args.wid_apart if n in recs)
     if args.loto:
         parts = run_loto(recs, cfg, imus=imus, train_network=train_net, make_case=_case, progress=progress,
-                         title="WID leave-one-trial-out")
+                         title="WID leave-one-trial-out", executor=args._executor)
         study = Study(f"WID car, leave-one-trial-out over {'/'.join(recs)} ({what})", parts, apart,
                       [f"Per fold: the R factor is chosen on the validation trial with a network trained on "
                        f"the other two training trials, the tested network is trained on all three; {nets}. "
@@ -343,12 +356,13 @@ def run_wid(args: argparse.Namespace, command: str) -> Any:
         fit_ids = [n for n in args.train if n not in val_ids]
         log.info("WID: validation network on %s (R chosen on %s), final network on %s, test %s",
                  fit_ids, val_ids, list(args.train), list(args.test))
-        m_val = train_net([recs[n] for n in fit_ids]) if wminet else None
-        m_fin = train_net([recs[n] for n in args.train]) if wminet else None
+        m_val, m_fin = (train_networks(args._executor, [("validation network", [recs[n] for n in fit_ids]),
+                                                        ("tested", [recs[n] for n in args.train])],
+                                       train_net, progress) if wminet else (None, None))
         parts = evaluate_imus(
             lambda imu: ([_case(recs[n], m_fin, imu) for n in args.test],
                          [_case(recs[n], m_val, imu) for n in val_ids]),
-            imus, cfg, progress=progress,
+            imus, cfg, progress=progress, executor=args._executor,
             title=f"WID car: WMINet trained on {'/'.join(args.train)}, test {'/'.join(args.test)}")
         study = Study(f"WID car: trained on {'/'.join(args.train)}, test {'/'.join(args.test)} ({what})",
                       parts, apart, [f"R factor chosen on {val_ids} with a network trained on {fit_ids} "
@@ -362,7 +376,8 @@ def run_wid(args: argparse.Namespace, command: str) -> Any:
 
 
 def run_recordings(args: argparse.Namespace, command: str) -> Any:
-    from app.evaluate import evaluate, markdown_tables
+    from app.eval_tables import markdown_tables
+    from app.evaluate import evaluate
     from app.sources import TRAIN_HINT
     from recordings.gnss_model import GnssErrorModel
     from recordings.io import load
@@ -389,7 +404,8 @@ def run_recordings(args: argparse.Namespace, command: str) -> Any:
     title = (
         f"Recordings {', '.join(r.name for r in recs)} (GNSS regenerated: sigma_h {gnss.sigma_h:g} m, 5 Hz)"
     )
-    res = evaluate(test, val, cfg, progress=not args.no_progress, chosen_r=chosen, title=title)
+    res = evaluate(test, val, cfg, progress=not args.no_progress, chosen_r=chosen, title=title,
+                   executor=args._executor)
     paths = _outputs(res, test, "recordings", args, {"command": command, "checkpoint": meta.get("path")})
     return markdown_tables(res), paths
 
@@ -397,6 +413,7 @@ def run_recordings(args: argparse.Namespace, command: str) -> Any:
 def run(args: argparse.Namespace) -> int:
     import torch
 
+    from app.executor import make_executor
     from app.export import atomic_write_text
 
     torch.set_num_threads(max(1, args.threads))
@@ -405,19 +422,29 @@ def run(args: argparse.Namespace) -> int:
     if (args.loto or args.imus) and not args.wid_dir:
         raise SystemExit("wekf evaluate: --loto and --imus need --wid-dir DIR")
     command = "wekf " + shlex.join(sys.argv[1:])
+    if args.ray_address and args.executor != "ray":
+        raise SystemExit("wekf evaluate: --ray-address needs --executor ray")
+    if args.workers is not None and args.workers < 1:
+        raise SystemExit("wekf evaluate: --workers must be >= 1")
     args.out.mkdir(parents=True, exist_ok=True)
     sections, written = [], []
-    for flag, fn in (
-        (args.sim_test, run_sim),
-        (args.wid_dir is not None, run_wid),
-        (bool(args.recordings), run_recordings),
-    ):
-        if not flag:
-            continue
-        args._t_suite = time.monotonic()
-        md, paths = fn(args, command)
-        sections.append(md)
-        written += paths
+    try:
+        args._executor = make_executor(args.executor, args.workers, args.ray_address)
+    except RuntimeError as exc:
+        raise SystemExit(f"wekf evaluate: {exc}") from None
+    log.info("executor %s (%d workers)", args._executor.kind, args._executor.workers)
+    with args._executor:
+        for flag, fn in (
+            (args.sim_test, run_sim),
+            (args.wid_dir is not None, run_wid),
+            (bool(args.recordings), run_recordings),
+        ):
+            if not flag:
+                continue
+            args._t_suite = time.monotonic()
+            md, paths = fn(args, command)
+            sections.append(md)
+            written += paths
     # the index: every suite's tables present in --out (suites may come from separate runs)
     parts = [(args.out / f"{stem}.md").read_text() for stem in SUITES if (args.out / f"{stem}.md").is_file()]
     doc = ["# wekf evaluation results", "", "Each section names the command that generated it.", "", *parts]

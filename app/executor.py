@@ -1,0 +1,382 @@
+"""Executors: run independent tasks serially, on a local process pool, or on Ray, behind one interface.
+
+The evaluation (:mod:`app.evaluate`, :mod:`app.study`) is a list of :class:`Task` s, each a pure function of
+picklable inputs; :meth:`Executor.map` runs them in any order and returns their results **in task
+order**, so whatever the engine and the completion order, the merged result is the serial one.
+
+- ``serial``: in this process, one after another (what tests monkeypatch; no pickling).
+- ``process``: a local pool of ``spawn`` ed processes (never ``fork``: the parent holds torch's and numba's
+  threads). A worker sets torch / OpenMP threads to 1.
+- ``ray``: Ray tasks (``pip install -e '.[ray]'``): a local Ray with ``workers`` CPUs, or the cluster at
+  ``address``.
+
+Big inputs (recordings, WMINet fixes) go through :meth:`Executor.share` once: Ray puts them into its
+object store (``ray.put``; a task gets the object, shared per node), the process pool writes them once to
+a spill file that each worker loads once and keeps (a per-worker cache), the serial executor passes them
+through. A task names them in :attr:`Task.shared`.
+
+A task that raises is retried once, then :class:`TaskFailed` names it with its inputs (the remaining tasks
+are cancelled: nothing is dropped silently). Ctrl-C cancels the remaining tasks (process pool:
+``shutdown(cancel_futures=True)``; Ray: ``ray.cancel``). A progress bar counts finished tasks.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import pickle
+import shutil
+import sys
+import tempfile
+import traceback
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+log = logging.getLogger(__name__)
+
+EXECUTORS = ("serial", "process", "ray")
+RAY_HINT = "the ray executor needs Ray: pip install -e '.[ray]'"
+
+
+@dataclass(frozen=True)
+class Task:
+    """One independent unit of work: ``fn(*shared objects, **kwargs)``. ``fn`` is a module-level function
+    (picklable); ``shared`` holds handles from :meth:`Executor.share`; ``name`` says what it is."""
+
+    name: str
+    fn: Callable[..., Any]
+    shared: tuple[Any, ...] = ()
+    kwargs: Mapping[str, Any] = field(default_factory=dict)
+
+    def describe(self) -> str:
+        """The name and the inputs (shared objects by their name), for error messages."""
+        args = ", ".join(f"{k}={_short(v)}" for k, v in self.kwargs.items())
+        shared = ", ".join(_short(getattr(s, "label", s)) for s in self.shared)
+        return f"{self.name!r} ({getattr(self.fn, '__qualname__', self.fn)}; shared: {shared or '-'}; {args})"
+
+
+def _short(v: Any, n: int = 160) -> str:
+    s = repr(v)
+    return s if len(s) <= n else s[: n - 3] + "..."
+
+
+class TaskFailed(RuntimeError):
+    """A task raised twice (the first attempt was retried)."""
+
+    def __init__(self, task: Task, cause: BaseException) -> None:
+        self.task = task
+        tb = "".join(traceback.format_exception(cause)).rstrip()
+        super().__init__(f"task {task.describe()} failed twice; last error:\n{tb}")
+
+
+def run_task(task: Task, *shared: Any) -> Any:
+    """Call ``task`` with its resolved shared objects (``shared``) or, when not given, its handles resolved
+    here (process pool: the worker's cache)."""
+    objs = shared if shared else tuple(_resolve(h) for h in task.shared)
+    return task.fn(*objs, **task.kwargs)
+
+
+# --- the interface ----------------------------------------------------------------------------------
+
+
+def progress_bar(total: int, enabled: bool, desc: str, unit: str = "task") -> Any:
+    from tqdm import tqdm
+
+    return tqdm(total=total, disable=not enabled, desc=desc, unit=unit, dynamic_ncols=True)
+
+
+class Executor:
+    """Runs :class:`Task` s; subclasses provide the engine (``_put``, ``_submit``, ``_wait``, ``_result``,
+    ``_cancel``). Use as a context manager (or call :meth:`close`)."""
+
+    kind = "abstract"
+
+    def __init__(self, workers: int) -> None:
+        self.workers = max(1, int(workers))
+        self._shared: dict[int, tuple[Any, Any]] = {}  # id(obj) -> (obj, handle); obj kept alive
+
+    def share(self, obj: Any, label: str = "") -> Any:
+        """A handle of ``obj`` for :attr:`Task.shared`; the same object is shipped once."""
+        hit = self._shared.get(id(obj))
+        if hit is None:
+            hit = (obj, self._put(obj, label or getattr(obj, "name", "") or type(obj).__name__))
+            self._shared[id(obj)] = hit
+        return hit[1]
+
+    def map(self, tasks: Sequence[Task], *, desc: str = "tasks", progress: bool = False) -> list[Any]:
+        """Every task's result, in task order. A failing task is retried once, then :class:`TaskFailed`."""
+        tasks = list(tasks)
+        results: list[Any] = [None] * len(tasks)
+        retried: set[int] = set()
+        bar = progress_bar(len(tasks), progress, desc)
+        pending: dict[Any, int] = {}
+        try:
+            for i, t in enumerate(tasks):
+                pending[self._submit(t)] = i
+            while pending:
+                for fut in self._wait(list(pending)):
+                    i = pending.pop(fut)
+                    try:
+                        results[i] = self._result(fut)
+                    except Exception as exc:
+                        if i in retried:
+                            raise TaskFailed(tasks[i], exc) from exc
+                        retried.add(i)
+                        log.warning("task %s failed (%s: %s); retrying once", tasks[i].name,
+                                    type(exc).__name__, exc)
+                        pending[self._submit(tasks[i])] = i
+                        continue
+                    bar.update(1)
+        except BaseException as exc:
+            self._cancel(list(pending), interrupted=isinstance(exc, KeyboardInterrupt))
+            raise
+        finally:
+            bar.close()
+        return results
+
+    def close(self) -> None:
+        self._shared.clear()
+
+    def __enter__(self) -> Executor:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    # engine hooks
+    def _put(self, obj: Any, label: str) -> Any:
+        raise NotImplementedError
+
+    def _submit(self, task: Task) -> Any:
+        raise NotImplementedError
+
+    def _wait(self, pending: list[Any]) -> list[Any]:
+        raise NotImplementedError
+
+    def _result(self, fut: Any) -> Any:
+        raise NotImplementedError
+
+    def _cancel(self, pending: list[Any], interrupted: bool) -> None:
+        raise NotImplementedError
+
+
+# --- serial -----------------------------------------------------------------------------------------
+
+
+class _Lazy:
+    """A serial "future": the task, run when :meth:`SerialExecutor._wait` reaches it."""
+
+    def __init__(self, task: Task) -> None:
+        self.task = task
+        self.value: Any = None
+        self.error: BaseException | None = None
+
+
+class SerialExecutor(Executor):
+    """In this process, in task order (a task runs when the loop reaches it)."""
+
+    kind = "serial"
+
+    def __init__(self) -> None:
+        super().__init__(1)
+
+    def _put(self, obj: Any, label: str) -> Any:
+        return _Local(obj, label)
+
+    def _submit(self, task: Task) -> Any:
+        return _Lazy(task)  # run in _wait, one at a time, so the bar and Ctrl-C act per task
+
+    def _wait(self, pending: list[Any]) -> list[Any]:
+        fut = pending[0]
+        try:
+            fut.value = run_task(fut.task)
+        except Exception as exc:
+            fut.error = exc
+        return [fut]
+
+    def _result(self, fut: Any) -> Any:
+        if fut.error is not None:
+            raise fut.error
+        return fut.value
+
+    def _cancel(self, pending: list[Any], interrupted: bool) -> None:
+        pass
+
+
+@dataclass(frozen=True)
+class _Local:
+    obj: Any
+    label: str
+
+
+@dataclass(frozen=True)
+class _Spilled:
+    """A shared object pickled once to ``path``; a worker loads it once and keeps it (``_CACHE``)."""
+
+    path: str
+    label: str
+
+
+_CACHE: dict[str, Any] = {}  # per worker process: spill path -> object
+
+
+def _resolve(handle: Any) -> Any:
+    if isinstance(handle, _Local):
+        return handle.obj
+    if isinstance(handle, _Spilled):
+        obj = _CACHE.get(handle.path)
+        if obj is None:
+            with open(handle.path, "rb") as f:
+                obj = _CACHE[handle.path] = pickle.load(f)
+        return obj
+    raise TypeError(f"not a shared-object handle: {handle!r}")
+
+
+# --- local process pool -----------------------------------------------------------------------------
+
+
+def _one_thread() -> None:
+    """A worker uses one thread for torch / OpenMP / numba (the pool provides the parallelism)."""
+    for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS"):
+        os.environ[k] = "1"
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(1)
+
+
+class ProcessExecutor(Executor):
+    """A pool of ``workers`` spawned local processes."""
+
+    kind = "process"
+
+    def __init__(self, workers: int | None = None) -> None:
+        super().__init__(workers or os.cpu_count() or 1)
+        self._dir = Path(tempfile.mkdtemp(prefix="wekf-shared-"))
+        self._pool: Any = None
+
+    def _ensure_pool(self) -> Any:
+        from concurrent.futures import ProcessPoolExecutor
+        from multiprocessing import get_context
+
+        if self._pool is None or getattr(self._pool, "_broken", False):
+            if self._pool is not None:  # a worker died: a fresh pool (spilled objects stay on disk)
+                log.warning("process pool broken; starting a new one")
+                self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool = ProcessPoolExecutor(self.workers, mp_context=get_context("spawn"),
+                                             initializer=_one_thread)
+        return self._pool
+
+    def _put(self, obj: Any, label: str) -> Any:
+        path = self._dir / f"{len(self._shared)}.pkl"
+        with open(path, "wb") as f:
+            pickle.dump(obj, f, protocol=pickle.HIGHEST_PROTOCOL)
+        return _Spilled(str(path), label)
+
+    def _submit(self, task: Task) -> Any:
+        return self._ensure_pool().submit(run_task, task)
+
+    def _wait(self, pending: list[Any]) -> list[Any]:
+        from concurrent.futures import FIRST_COMPLETED, wait
+
+        return list(wait(pending, return_when=FIRST_COMPLETED).done)
+
+    def _result(self, fut: Any) -> Any:
+        return fut.result()
+
+    def _cancel(self, pending: list[Any], interrupted: bool) -> None:
+        for f in pending:
+            f.cancel()
+        if interrupted and self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool = None
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+        shutil.rmtree(self._dir, ignore_errors=True)
+        super().close()
+
+
+# --- Ray --------------------------------------------------------------------------------------------
+
+
+def _ray_call(task: Task, *shared: Any) -> Any:
+    """The Ray task body: Ray resolved the top-level object refs ``shared`` (from its object store)."""
+    _one_thread()
+    return run_task(task, *shared)
+
+
+class RayExecutor(Executor):
+    """Ray tasks of one CPU each: on the cluster at ``address``, else on a local Ray of ``workers`` CPUs
+    (an already initialized Ray is used as it is, and left running)."""
+
+    kind = "ray"
+
+    def __init__(self, workers: int | None = None, address: str | None = None) -> None:
+        try:
+            import ray
+        except ImportError:
+            raise RuntimeError(RAY_HINT) from None
+        self._ray = ray
+        self._owned = not ray.is_initialized()
+        if self._owned:
+            if address:
+                ray.init(address=address, log_to_driver=False)
+            else:
+                ray.init(num_cpus=workers or os.cpu_count() or 1, include_dashboard=False,
+                         log_to_driver=False)
+        super().__init__(int(ray.cluster_resources().get("CPU", 1)))
+        self._remote = ray.remote(num_cpus=1, max_retries=0)(_ray_call)
+
+    def _put(self, obj: Any, label: str) -> Any:
+        return _RayRef(self._ray.put(obj), label)
+
+    def _submit(self, task: Task) -> Any:
+        refs = tuple(h.ref for h in task.shared)
+        return self._remote.remote(replace(task, shared=tuple(_Label(h.label) for h in task.shared)), *refs)
+
+    def _wait(self, pending: list[Any]) -> list[Any]:
+        ready, _ = self._ray.wait(pending, num_returns=1)
+        return ready
+
+    def _result(self, fut: Any) -> Any:
+        return self._ray.get(fut)
+
+    def _cancel(self, pending: list[Any], interrupted: bool) -> None:
+        for ref in pending:
+            try:
+                self._ray.cancel(ref, force=interrupted)
+            except Exception:  # already finished or gone
+                log.debug("ray.cancel", exc_info=True)
+
+    def close(self) -> None:
+        super().close()
+        if self._owned and self._ray.is_initialized():
+            self._ray.shutdown()
+
+
+@dataclass(frozen=True)
+class _RayRef:
+    ref: Any
+    label: str
+
+
+@dataclass(frozen=True)
+class _Label:
+    """What a Ray task carries in place of a shared handle (the object itself comes as an argument)."""
+
+    label: str
+
+
+def make_executor(kind: str = "serial", workers: int | None = None, address: str | None = None) -> Executor:
+    """``serial``, ``process`` (``workers`` local processes, default all cores) or ``ray`` (``address``:
+    join that cluster; otherwise a local Ray with ``workers`` CPUs)."""
+    if kind == "serial":
+        return SerialExecutor()
+    if kind == "process":
+        return ProcessExecutor(workers)
+    if kind == "ray":
+        return RayExecutor(workers, address)
+    raise ValueError(f"unknown executor {kind!r} (known: {', '.join(EXECUTORS)})")
