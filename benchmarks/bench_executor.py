@@ -1,0 +1,80 @@
+"""Benchmark ``wekf evaluate``'s executors on one simulated suite, in one run: serial vs a process pool of
+2 workers vs a local Ray with 1 and 2 workers (wall time, pool / Ray start-up included; each result's
+JSON must be byte-identical to the serial one).
+
+Run: ``nice -n 10 .venv/bin/python benchmarks/bench_executor.py [--duration S] [--seeds N]``. Prints the
+machine's CPU count and load average before and after (the machine may be shared: a busy machine lowers
+every parallel ratio), each executor's wall time and its speed-up over serial. Ray is skipped when not
+installed (``pip install -e '.[ray]'``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from app.eval_tables import results_json  # noqa: E402
+from app.evaluate import Case, EvalConfig, evaluate, truth_displacements  # noqa: E402
+from app.executor import make_executor  # noqa: E402
+from recordings.gnss_model import GnssErrorModel  # noqa: E402
+from recordings.simulate import SimConfig, simulate  # noqa: E402
+from recordings.trajectories import single  # noqa: E402
+
+
+def suite(duration: float, seeds: int) -> tuple[list[Case], list[Case], EvalConfig]:
+    """3 test drives + 1 validation drive (weave, 1.5 m/s), 3 variants, an R sweep of 3 factors, 10 s
+    outages at 2 positions: 3 sweep tasks + 3 x seeds x 3 test tasks."""
+    traj = single("weave", speed=1.5, amplitude=0.8, period=8.0)
+    recs = [simulate(SimConfig(trajectory=traj, duration=duration, seed=s, imu_ids=("RL",),
+                               name=f"drive-{s}")) for s in range(4)]
+    cases = [Case(r, truth_displacements(r, "RL", 0.2, 0.02, seed=i), "RL") for i, r in enumerate(recs)]
+    cfg = EvalConfig(variants=("ekf", "wekf-rel", "ekf-nhc"), seeds=seeds, r_scales=(1.0, 10.0, 100.0),
+                     outage_lengths=(10.0,), outage_positions=2,
+                     gnss=GnssErrorModel(rate_hz=5.0, sigma_h=2.0, sigma_v=3.0))
+    return cases[:3], cases[3:], cfg
+
+
+def timed(kind: str, workers: int | None, test: list[Case], val: list[Case],
+          cfg: EvalConfig) -> tuple[float, str]:
+    t0 = time.perf_counter()
+    with make_executor(kind, workers) as ex:
+        js = results_json(evaluate(test, val, cfg, progress=False, title="bench", executor=ex))
+    return time.perf_counter() - t0, js
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=120.0, help="seconds per simulated drive (120)")
+    ap.add_argument("--seeds", type=int, default=2, help="GNSS-noise seeds (2)")
+    a = ap.parse_args()
+    test, val, cfg = suite(a.duration, a.seeds)
+    n_tasks = len(cfg.r_scales) + len(test) * cfg.seeds * len(cfg.variants)
+    load = os.getloadavg()
+    print(f"CPUs {os.cpu_count()}, load average {load[0]:.2f} / {load[1]:.2f} (1 / 5 min); suite: {len(test)} "
+          f"test + {len(val)} validation drives of {a.duration:g} s, {n_tasks} tasks")
+    timed("serial", None, test[:1], val, EvalConfig(variants=("ekf",), seeds=1, outage_lengths=()))  # warm-up
+    runs = [("serial", None), ("process", 2)]
+    try:
+        import ray  # noqa: F401
+
+        runs += [("ray", 1), ("ray", 2)]
+    except ImportError:
+        print("ray not installed: the Ray rows are skipped (pip install -e '.[ray]')")
+    t_serial, ref = timed("serial", None, test, val, cfg)
+    print(f"{'serial':>8s}            {t_serial:7.1f} s   1.00x")
+    for kind, workers in runs[1:]:
+        t, js = timed(kind, workers, test, val, cfg)
+        same = "identical JSON" if js == ref else "JSON DIFFERS"
+        w = f"{workers} worker{'s' if workers != 1 else ' '}"
+        print(f"{kind:>8s} {w} {t:7.1f} s   {t_serial / t:4.2f}x   {same}")
+    load = os.getloadavg()
+    print(f"load average after: {load[0]:.2f} / {load[1]:.2f}")
+
+
+if __name__ == "__main__":
+    main()

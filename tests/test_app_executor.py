@@ -1,0 +1,115 @@
+"""The executors: serial, a local process pool and a local Ray give the same evaluation JSON byte for byte;
+a failing task is retried once, then named with its inputs; results come back in task order."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from app.eval_tables import results_json
+from app.evaluate import Case, EvalConfig, evaluate, truth_displacements
+from app.executor import ProcessExecutor, SerialExecutor, Task, TaskFailed, make_executor
+from recordings.gnss_model import GnssErrorModel
+
+CFG = EvalConfig(variants=("ekf", "wekf-rel"), seeds=2, r_scales=(1.0, 100.0), outage_lengths=(5.0,),
+                 outage_positions=2, outage_settle_s=10.0,
+                 gnss=GnssErrorModel(rate_hz=5.0, sigma_h=2.0, sigma_v=3.0))
+
+
+@pytest.fixture(scope="module")
+def suite() -> tuple[list[Case], list[Case], str]:
+    """Two short simulated test drives and one validation drive, and the serial run's JSON."""
+    from recordings.simulate import SimConfig, simulate
+    from recordings.trajectories import single
+
+    traj = single("weave", speed=1.0, amplitude=0.6, period=6.0)
+    recs = [simulate(SimConfig(trajectory=traj, duration=40.0, seed=s, imu_ids=("RL",), name=f"drive-{s}"))
+            for s in (3, 4, 5)]
+    cases = [Case(r, truth_displacements(r, "RL", 0.2, 0.01, seed=i), "RL") for i, r in enumerate(recs)]
+    test, val = cases[:2], cases[2:]
+    return test, val, results_json(evaluate(test, val, CFG, progress=False, title="suite"))
+
+
+def _run(suite: tuple, ex: object) -> str:
+    test, val, _ = suite
+    return results_json(evaluate(test, val, CFG, progress=False, title="suite", executor=ex))  # type: ignore
+
+
+def _square_after(x: int, *, wait_s: float) -> int:
+    time.sleep(wait_s)
+    return x * x
+
+
+def _fails(tag: str, *, calls: list) -> None:
+    calls.append(tag)
+    raise ValueError(f"bad input {tag}")
+
+
+def _first_len(obj: list, *, k: int) -> int:
+    return len(obj) + k
+
+
+def test_serial_retries_once_then_names_the_task_and_its_inputs() -> None:
+    calls: list[str] = []
+    ex = SerialExecutor()
+    with pytest.raises(TaskFailed) as info:
+        ex.map([Task("ok", _square_after, (), {"x": 3, "wait_s": 0.0}),
+                Task("the bad one", _fails, (), {"tag": "x7", "calls": calls})])
+    assert calls == ["x7", "x7"]  # tried, retried once, then reported
+    msg = str(info.value)
+    assert "'the bad one'" in msg and "tag='x7'" in msg and "ValueError: bad input x7" in msg
+    assert info.value.task.name == "the bad one"
+
+
+def test_shared_objects_are_shipped_once_and_resolved() -> None:
+    big = list(range(1000))
+    ex = SerialExecutor()
+    h = ex.share(big, "big")
+    assert ex.share(big) is h
+    assert ex.map([Task(f"t{k}", _first_len, (h,), {"k": k}) for k in range(3)]) == [1000, 1001, 1002]
+
+
+def test_evaluation_task_that_raises_is_reported_with_its_inputs(suite: tuple) -> None:
+    from dataclasses import replace
+
+    test, val, _ = suite
+    broken = Case(replace(test[0].recording, truth=None, name="no-truth"), test[0].displacements, "RL")
+    with pytest.raises(TaskFailed) as info:
+        evaluate([broken], val, CFG, progress=False, chosen_r={"wekf-rel": 1.0})
+    msg = str(info.value)
+    assert "'ekf on no-truth (IMU RL, seed 0, K 1)'" in msg and "shared: 'no-truth'" in msg
+    assert "imu='RL'" in msg and "seed=0" in msg and "truth" in msg
+
+
+@pytest.mark.slow
+def test_process_pool_matches_serial_byte_for_byte(suite: tuple) -> None:
+    with ProcessExecutor(2) as ex:
+        assert _run(suite, ex) == suite[2]
+        # completion order is not task order: the first task finishes last
+        tasks = [Task(f"sq{k}", _square_after, (), {"x": k, "wait_s": 0.4 * (k == 0)}) for k in range(4)]
+        assert ex.map(tasks) == [0, 1, 4, 9]
+        # the workers load the filter kernels from numba's disk cache (compiled by the serial run above)
+        from app.kernel_cache import kernels_need_compiling
+
+        assert ex.map([Task("kernel cache", kernels_need_compiling)]) == [False]
+        calls: list[str] = []
+        with pytest.raises(TaskFailed, match="'worker failure'.*tag='w'"):
+            ex.map([Task("worker failure", _fails, (), {"tag": "w", "calls": calls})])
+        assert len(list(ex._dir.iterdir())) == 6  # 3 recordings + their 3 fix sets, each spilled once
+
+
+@pytest.mark.slow
+def test_local_ray_matches_serial_byte_for_byte(suite: tuple) -> None:
+    ray = pytest.importorskip("ray", reason="ray is not installed (pip install -e '.[ray]')")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        ex = make_executor("ray")
+        assert ex.workers == 2
+        assert _run(suite, ex) == suite[2]
+        with pytest.raises(TaskFailed, match="'ray failure'.*tag='r'"):
+            ex.map([Task("ray failure", _fails, (), {"tag": "r", "calls": []})])
+        ex.close()
+        assert ray.is_initialized()  # a Ray it did not start is left running
+    finally:
+        ray.shutdown()
