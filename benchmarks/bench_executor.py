@@ -55,8 +55,8 @@ def main() -> None:
     test, val, cfg = suite(a.duration, a.seeds)
     n_tasks = len(cfg.r_scales) + len(test) * cfg.seeds * len(cfg.variants)
     load = os.getloadavg()
-    print(f"CPUs {os.cpu_count()}, load average {load[0]:.2f} / {load[1]:.2f} (1 / 5 min); suite: {len(test)} "
-          f"test + {len(val)} validation drives of {a.duration:g} s, {n_tasks} tasks")
+    print(f"CPUs {os.cpu_count()}, load average {load[0]:.2f} / {load[1]:.2f} (1 / 5 min); suite: "
+          f"{len(test)} test + {len(val)} validation drives of {a.duration:g} s, {n_tasks} tasks")
     timed("serial", None, test[:1], val, EvalConfig(variants=("ekf",), seeds=1, outage_lengths=()))  # warm-up
     runs = [("serial", None), ("process", 2)]
     try:
