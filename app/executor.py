@@ -29,6 +29,7 @@ import shutil
 import sys
 import tempfile
 import traceback
+import weakref
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -254,6 +255,7 @@ class ProcessExecutor(Executor):
         super().__init__(workers or os.cpu_count() or 1)
         self._dir = Path(tempfile.mkdtemp(prefix="wekf-shared-"))
         self._pool: Any = None
+        self._cleanup = weakref.finalize(self, shutil.rmtree, self._dir, ignore_errors=True)  # also at exit
 
     def _ensure_pool(self) -> Any:
         from concurrent.futures import ProcessPoolExecutor
@@ -288,14 +290,19 @@ class ProcessExecutor(Executor):
         for f in pending:
             f.cancel()
         if interrupted and self._pool is not None:
+            # the running tasks too (a worker reports a KeyboardInterrupt as a result and goes on with
+            # its queued calls): the pool's own processes (no public API for them before Python 3.14)
+            procs = list((getattr(self._pool, "_processes", None) or {}).values())
             self._pool.shutdown(wait=False, cancel_futures=True)
+            for proc in procs:
+                proc.terminate()
             self._pool = None
 
     def close(self) -> None:
         if self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
-        shutil.rmtree(self._dir, ignore_errors=True)
+        self._cleanup()
         super().close()
 
 

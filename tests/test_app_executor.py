@@ -50,6 +50,11 @@ def _first_len(obj: list, *, k: int) -> int:
     return len(obj) + k
 
 
+def _fake_train(recs: list) -> tuple:
+    """A picklable stand-in for a network training: what it was trained on."""
+    return tuple(r.name for r in recs)
+
+
 def test_serial_retries_once_then_names_the_task_and_its_inputs() -> None:
     calls: list[str] = []
     ex = SerialExecutor()
@@ -97,6 +102,13 @@ def test_process_pool_matches_serial_byte_for_byte(suite: tuple) -> None:
         with pytest.raises(TaskFailed, match="'worker failure'.*tag='w'"):
             ex.map([Task("worker failure", _fails, (), {"tag": "w", "calls": calls})])
         assert len(list(ex._dir.iterdir())) == 6  # 3 recordings + their 3 fix sets, each spilled once
+        # trainings are tasks too, side by side, on the recordings already shipped
+        from app.study import train_networks
+
+        recs = [c.recording for c in (*suite[0], *suite[1])]
+        nets = train_networks(ex, [("a", recs[:2]), ("b", recs[1:])], _fake_train)
+        assert nets == [("drive-3", "drive-4"), ("drive-4", "drive-5")]
+        assert len(list(ex._dir.iterdir())) == 6
 
 
 @pytest.mark.slow
