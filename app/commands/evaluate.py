@@ -21,6 +21,10 @@ vehicle drives); ``--heading truth`` is the oracle (the truth yaw at the start),
 - ``RECORDINGS...``: any native ``.wekf`` files or WID trial directories (the user's own), with
   ``--val REC...`` for the R choice (or ``--r-scale K`` to fix it), WMINet from ``--checkpoint``.
 
+Every run (variant x recording x seed x K) and every network training is an independent task, run by
+``--executor``: ``process`` (default, a local pool over ``--workers`` processes), ``serial`` or ``ray``
+(``--ray-address`` joins a cluster; otherwise a local Ray). The results are identical whichever runs them.
+
 Example (the committed results)::
 
     nice -n 10 wekf evaluate --wid-dir PATH/TO/wid-car --loto --seeds 10 \\
