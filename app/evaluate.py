@@ -53,7 +53,7 @@ from recordings.gnss_model import GnssErrorModel, apply_gnss_model
 from recordings.model import GroundTruth, Recording
 from recordings.ops import interp_vector, path_length
 
-from .executor import Executor, SerialExecutor, Task
+from .executor import Executor, Plan, SerialExecutor, Task, run_plans
 from .presets import PRESETS
 
 log = logging.getLogger(__name__)
@@ -456,6 +456,13 @@ def select_r_scales(
     validation case shares its name with a test recording, or when there is no validation case (then
     there is nothing honest to choose on).
     """
+    ex = executor or SerialExecutor()
+    return run_plans(ex, [_sweep_plan(val_cases, cfg, ex, test_names, runner)], progress)[0]
+
+
+def _sweep_plan(val_cases: Sequence[Case], cfg: EvalConfig, ex: Executor, test_names: Iterable[str],
+                runner: Callable[..., ScoredRun] | None = None) -> Plan:
+    """:func:`select_r_scales` as a plan (:func:`app.executor.run_plans`): one step, the sweep's tasks."""
     from . import tasks
 
     names = tuple(c.name for c in val_cases)
@@ -469,7 +476,6 @@ def select_r_scales(
         return {}, []
     if not val_cases:
         raise ValueError("select_r_scales needs at least one validation case")
-    ex = executor or SerialExecutor()
     todo = [
         Task(f"R sweep: {v} on {c.name} (IMU {c.imu_id}, seed {1000 + s}, K {k:g})", tasks.variant_run,
              _shared_case(ex, c), dict(imu=c.imu_id, variant=v, cfg=cfg, seed=1000 + s, r_scale=k,
@@ -479,7 +485,7 @@ def select_r_scales(
         for c in val_cases
         for s in range(cfg.val_seeds)
     ]
-    prmse = iter(r.prmse for r in ex.map(todo, desc="R sweep", progress=progress))
+    prmse = iter(r.prmse for r in (yield "R sweep", todo))
     chosen: dict[str, float] = {}
     rows: list[SweepRow] = []
     for v in variants:
@@ -515,6 +521,22 @@ def evaluate(
 ) -> EvalResult:
     """The whole study: R sweep on validation, then every variant x test case x seed (with outages), each
     run a task on ``executor`` (default serial), merged in that fixed order."""
+    ex = executor or SerialExecutor()
+    return run_plans(ex, [evaluation(test_cases, val_cases, cfg, ex, chosen_r=chosen_r, title=title)],
+                     progress)[0]
+
+
+def evaluation(
+    test_cases: Sequence[Case],
+    val_cases: Sequence[Case],
+    cfg: EvalConfig,
+    ex: Executor,
+    *,
+    chosen_r: Mapping[str, float] | None = None,
+    title: str = "",
+) -> Plan:
+    """:func:`evaluate` as a plan (:func:`app.executor.run_plans`, which runs several side by side): the R
+    sweep's tasks, then the test runs' tasks; returns the :class:`EvalResult`."""
     from . import tasks
 
     test_names = tuple(c.name for c in test_cases)
@@ -527,11 +549,10 @@ def evaluate(
     if skipped:
         notes.append(f"variants {skipped} skipped: no WMINet fixes (no network) for every recording")
     cfg = replace(cfg, variants=tuple(variants))
-    ex = executor or SerialExecutor()
     if chosen_r is None:
         if _wekf_variants(cfg) and not val_cases:
             raise ValueError("WEKF variants need validation cases to choose the R-inflation factor")
-        chosen, sweep = select_r_scales(val_cases, cfg, test_names=test_names, progress=progress, executor=ex)
+        chosen, sweep = yield from _sweep_plan(val_cases, cfg, ex, test_names)
     else:
         chosen, sweep = dict(chosen_r), []
         notes.append("R-inflation factors were given, not chosen by a sweep: " + json.dumps(chosen))
@@ -543,7 +564,7 @@ def evaluate(
         for s in range(cfg.seeds)
         for v in variants
     ]
-    runs: list[ScoredRun] = ex.map(todo, desc="evaluate", progress=progress)
+    runs: list[ScoredRun] = yield "evaluate", todo
     return EvalResult(cfg, runs, sweep, chosen, test_names, tuple(c.name for c in val_cases), title, notes)
 
 

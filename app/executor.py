@@ -30,7 +30,7 @@ import sys
 import tempfile
 import traceback
 import weakref
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Generator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -375,6 +375,37 @@ class _Label:
     """What a Ray task carries in place of a shared handle (the object itself comes as an argument)."""
 
     label: str
+
+
+#: A plan: a generator that yields steps ``(description, tasks)``, is sent back each step's results (in
+#: task order) and returns its value; :func:`run_plans` runs several in lockstep.
+Plan = Generator[tuple[str, list[Task]], list[Any], Any]
+
+
+def run_plans(ex: Executor, plans: Sequence[Plan], progress: bool = False) -> list[Any]:
+    """Every plan's return value. The plans advance in lockstep: each round, the current step of every
+    unfinished plan goes into one :meth:`Executor.map` (so independent evaluations' tasks run side by
+    side), and each plan gets its own results back in its own task order (the serial result)."""
+    out: list[Any] = [None] * len(plans)
+    steps: dict[int, tuple[str, list[Task]]] = {}
+
+    def advance(i: int, results: list[Any] | None) -> None:
+        try:
+            steps[i] = next(plans[i]) if results is None else plans[i].send(results)
+        except StopIteration as stop:
+            out[i] = stop.value
+
+    for i in range(len(plans)):
+        advance(i, None)
+    while steps:
+        current = [(i, steps.pop(i)) for i in sorted(steps)]
+        desc = " + ".join(dict.fromkeys(d for _, (d, _) in current))
+        results = ex.map([t for _, (_, ts) in current for t in ts], desc=desc, progress=progress)
+        k = 0
+        for i, (_, ts) in current:
+            advance(i, results[k: k + len(ts)])
+            k += len(ts)
+    return out
 
 
 def make_executor(kind: str = "serial", workers: int | None = None, address: str | None = None) -> Executor:

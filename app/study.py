@@ -1,6 +1,6 @@
 """Studies over several evaluations: every filter-IMU choice, and leave-one-trial-out.
 
-A :class:`Study` is a list of :class:`StudyPart` (one :func:`app.evaluate.evaluate` per filter IMU and, for
+A :class:`Study` is a list of :class:`StudyPart` (one :func:`app.evaluate.evaluation` per filter IMU and, for
 leave-one-trial-out, per :class:`Fold`), summarized per trial and written as tables. The folds are the
 guard against tuning to the trials the project was built on: no fold's network training, noise fit or
 R-inflation choice sees its test trial (:class:`Fold` refuses it).
@@ -29,8 +29,8 @@ from .eval_tables import (
     results_json,
     summary,
 )
-from .evaluate import Case, EvalConfig, EvalResult, evaluate
-from .executor import Executor, SerialExecutor, Task
+from .evaluate import Case, EvalConfig, EvalResult, evaluation
+from .executor import Executor, Plan, SerialExecutor, Task, run_plans
 from .presets import PRESETS
 
 log = logging.getLogger(__name__)
@@ -131,19 +131,27 @@ def evaluate_imus(
     fold: Fold | None = None,
     executor: Executor | None = None,
 ) -> list[StudyPart]:
-    """:func:`evaluate` once per filter IMU; ``make_cases(imu) -> (test, val)`` builds its cases."""
+    """:func:`evaluate` once per filter IMU, side by side (:func:`app.executor.run_plans`);
+    ``make_cases(imu) -> (test, val)`` builds its cases."""
+    ex = executor or SerialExecutor()
+    plans = _imu_plans(make_cases, imus, cfg, ex, chosen_r, title)
+    return [StudyPart(imu, res, fold) for imu, res in zip(imus, run_plans(ex, plans, progress), strict=True)]
+
+
+def _imu_plans(make_cases: Callable[[str], tuple[Sequence[Case], Sequence[Case]]], imus: Sequence[str],
+               cfg: EvalConfig, ex: Executor, chosen_r: Mapping[str, float] | None, title: str) -> list[Plan]:
+    """One :func:`app.evaluate.evaluation` plan per filter IMU."""
     if not imus or len(set(imus)) != len(imus):
         raise ValueError(f"filter IMUs must be distinct and at least one, got {list(imus)}")
-    parts = []
+    plans = []
     for imu in imus:
         test, val = make_cases(imu)
         bad = [c.name for c in (*test, *val) if c.imu_id != imu]
         if bad:
             raise ValueError(f"cases {bad} do not mechanize {imu!r}")
         t = f"{title}, filter IMU {imu}" if title else f"filter IMU {imu}"
-        parts.append(StudyPart(imu, evaluate(test, val, cfg, progress=progress, chosen_r=chosen_r, title=t,
-                                             executor=executor), fold))
-    return parts
+        plans.append(evaluation(test, val, cfg, ex, chosen_r=chosen_r, title=t))
+    return plans
 
 
 def train_networks(ex: Executor, train_sets: Sequence[tuple[str, Sequence[Recording]]],
@@ -170,7 +178,7 @@ def run_loto(
     network; both only when a WMINet variant is evaluated, each reused for every IMU, seed and
     variant), the noise tuning :func:`fold_tracker_options` on ``train``, then every IMU on the test
     trial. ``make_case(recording, network or None, imu)``. Every fold's trainings and noise fits are
-    tasks on ``executor`` (default serial) side by side; then the folds' evaluations, each one of tasks.
+    tasks on ``executor`` (default serial) side by side; then every fold's evaluation, side by side.
     """
     wminet = any(PRESETS[v].wminet for v in cfg.variants)
     ex = executor or SerialExecutor()
@@ -184,7 +192,7 @@ def run_loto(
                         tuple(ex.share(r) for r in fold_only(trials, f.train, f)),
                         {"imu": imu, "cfg": cfg, "fit": fold_tracker_options})
                    for f in folds for imu in imus], desc="fold fits", progress=progress and cfg.fit_noise)
-    parts: list[StudyPart] = []
+    plans: list[Plan] = []
     for i, fold in enumerate(folds):
         m_val, m_fin = nets[2 * i], nets[2 * i + 1]
 
@@ -196,8 +204,9 @@ def run_loto(
             fcfg = replace(cfg, tracker_options=fits[i * len(imus) + j])
             t = (f"{title}: test {fold.test} (trained on {'/'.join(fold.train)}, R chosen on "
                  f"{'/'.join(fold.val)})")
-            parts += evaluate_imus(cases, [imu], fcfg, progress=progress, title=t, fold=fold, executor=ex)
-    return parts
+            plans += _imu_plans(cases, [imu], fcfg, ex, None, t)
+    results = iter(run_plans(ex, plans, progress))  # every fold's evaluation side by side
+    return [StudyPart(imu, next(results), fold) for fold in folds for imu in imus]
 
 
 def study_summary(study: Study) -> dict[str, Any]:

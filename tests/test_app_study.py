@@ -39,6 +39,8 @@ def test_loto_folds_test_each_trial_once_and_never_fit_on_it() -> None:
 def _fake_run(case: Case, variant: str, cfg: EvalConfig, *, seed: int = 0, r_scale: float = 1.0,
               outages: Any = (), keep_series: bool = False) -> ScoredRun:
     p = PRMSE[(case.name, case.imu_id)] * (0.5 if variant == "wekf" else 1.0) + 0.01 * seed
+    if seed >= 1000:  # an R-sweep run (validation seeds): best at K = 10
+        p += (np.log10(r_scale) - 1.0) ** 2
     outs = [OutageResult(variant, case.name, seed, t0, L, 100.0, 3.0, 2.0, 3.0) for t0, L in outages]
     return ScoredRun(variant, case.name, seed, r_scale, p, p, 100.0, 10, outages=outs, imu=case.imu_id,
                      no_estimate_s=0.5, nees_h=2.5, nis_dof={"gnss": 1.1}, lost=1, aligned=2)
@@ -46,21 +48,15 @@ def _fake_run(case: Case, variant: str, cfg: EvalConfig, *, seed: int = 0, r_sca
 
 @pytest.fixture
 def loto(monkeypatch: pytest.MonkeyPatch) -> tuple[Study, dict[str, list]]:
-    seen: dict[str, list] = {"train": [], "tune": [], "val": []}
+    seen: dict[str, list] = {"train": [], "tune": []}
     trials = {n: SimpleNamespace(name=f"wid-{n}", truth=SimpleNamespace(t=np.array([0.0, 200.0])))
               for n in TRIALS}
-
-    def select(val_cases: Any, cfg: EvalConfig, *, test_names: Any = (), progress: bool = False,
-               **kw: Any) -> Any:
-        seen["val"].append(({c.name for c in val_cases}, set(test_names)))
-        return {"wekf": 10.0}, []
 
     def tune(train: Any, imu: str, cfg: EvalConfig) -> dict:
         seen["tune"].append({r.name for r in train})
         return dict(cfg.tracker_options)
 
     monkeypatch.setattr(ev, "run_variant", _fake_run)
-    monkeypatch.setattr(ev, "select_r_scales", select)
     monkeypatch.setattr(st, "fold_tracker_options", tune)
     monkeypatch.setattr(ev, "_filter_start", lambda case, cfg: 0.0)
     monkeypatch.setattr(ev, "regnss", lambda rec, model, seed: rec)
@@ -73,7 +69,8 @@ def loto(monkeypatch: pytest.MonkeyPatch) -> tuple[Study, dict[str, list]]:
         assert model == "net"
         return Case(rec, object(), imu)
 
-    cfg = EvalConfig(variants=("ekf", "wekf"), seeds=2, outage_lengths=(30.0,), outage_positions=2)
+    cfg = EvalConfig(variants=("ekf", "wekf"), seeds=2, outage_lengths=(30.0,), outage_positions=2,
+                     r_scales=(1.0, 10.0, 100.0))
     parts = run_loto(trials, cfg, imus=("RL", "RR"), train_network=train_network,  # type: ignore[arg-type]
                      make_case=make_case, progress=False, title="t")
     return Study("LOTO", parts, apart=("wid-06",)), seen
@@ -90,8 +87,9 @@ def test_run_loto_fits_nothing_on_the_test_trial(loto: tuple[Study, dict[str, li
         assert all(test not in names for names in seen["train"][2 * k: 2 * k + 2])
         assert seen["train"][2 * k + 1] == {f"wid-{n}" for n in part.fold.train}  # type: ignore[union-attr]
         assert test not in seen["tune"][2 * k] and len(seen["tune"][2 * k]) == 3
-        val, tests = seen["val"][2 * k]
-        assert tests == {test} and not val & tests and len(val) == 1
+        val = set(part.result.val_names)  # R chosen on the fold's validation trial, never its test trial
+        assert val == {f"wid-{n}" for n in part.fold.val} and test not in val  # type: ignore[union-attr]
+        assert part.result.sweep and all(set(r.recordings) == val for r in part.result.sweep)
 
 
 def test_study_tables_report_every_imu_and_the_spread(loto: tuple[Study, dict[str, list]]) -> None:
