@@ -5,9 +5,10 @@ Usage: ``nice -n 10 .venv/bin/python benchmarks/run_all.py [--quick] [--skip-scr
 Two parts:
 
 1. The per-area scripts in ``benchmarks/`` (``bench_filter.py``, ``bench_replay.py``, ``bench_wminet.py``,
-   ``bench_simulate.py``, ``bench_wid_load.py``, ``bench_toggle_visible.py``), run as child processes where
-   they exist; their output is printed as is, with each child's wall time and peak RSS. They own their
-   areas' figures (``bench_toggle_visible.py`` needs headless Chromium and exits 2 without it).
+   ``bench_simulate.py``, ``bench_wid_load.py``, ``bench_toggle_visible.py``, ``bench_executor.py``), run
+   as child processes where they exist; their output is printed as is, with each child's wall time and
+   peak RSS. They own their areas' figures (``bench_toggle_visible.py`` needs headless Chromium and exits 2
+   without it).
 2. Figures no per-area script reports (or whose script is missing), measured here, each with its naive
    baseline in the same process:
 
@@ -48,6 +49,7 @@ AREA_SCRIPTS = (
     "bench_simulate.py",
     "bench_wid_load.py",
     "bench_toggle_visible.py",
+    "bench_executor.py",
 )
 ROWS: list[dict[str, Any]] = []
 
