@@ -4,14 +4,16 @@ JSON must be byte-identical to the serial one).
 
 Run: ``nice -n 10 .venv/bin/python benchmarks/bench_executor.py [--duration S] [--seeds N]``. Prints the
 machine's CPU count and load average before and after (the machine may be shared: a busy machine lowers
-every parallel ratio), each executor's wall time and its speed-up over serial. Ray is skipped when not
-installed (``pip install -e '.[ray]'``).
+every parallel ratio), each executor's wall time and its speed-up over serial, and the CPU seconds it
+used with the CPUs it obtained (CPU / wall; the process pool's workers included, Ray's cannot be).
+Ray is skipped when not installed (``pip install -e '.[ray]'``).
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import resource
 import sys
 import time
 from pathlib import Path
@@ -39,18 +41,25 @@ def suite(duration: float, seeds: int) -> tuple[list[Case], list[Case], EvalConf
     return cases[:3], cases[3:], cfg
 
 
+def _cpu() -> float:
+    """CPU seconds of this process and its reaped children (the process pool's workers; not Ray's)."""
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
 def timed(kind: str, workers: int | None, test: list[Case], val: list[Case],
-          cfg: EvalConfig) -> tuple[float, str]:
-    t0 = time.perf_counter()
+          cfg: EvalConfig) -> tuple[float, float, str]:
+    """(wall s, CPU s, JSON): pool / Ray start-up and shutdown included."""
+    t0, c0 = time.perf_counter(), _cpu()
     with make_executor(kind, workers) as ex:
         js = results_json(evaluate(test, val, cfg, progress=False, title="bench", executor=ex))
-    return time.perf_counter() - t0, js
+    return time.perf_counter() - t0, _cpu() - c0, js
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--duration", type=float, default=120.0, help="seconds per simulated drive (120)")
-    ap.add_argument("--seeds", type=int, default=2, help="GNSS-noise seeds (2)")
+    ap.add_argument("--duration", type=float, default=600.0, help="seconds per simulated drive (600)")
+    ap.add_argument("--seeds", type=int, default=3, help="GNSS-noise seeds (3)")
     a = ap.parse_args()
     test, val, cfg = suite(a.duration, a.seeds)
     n_tasks = len(cfg.r_scales) + len(test) * cfg.seeds * len(cfg.variants)
@@ -65,13 +74,16 @@ def main() -> None:
         runs += [("ray", 1), ("ray", 2)]
     except ImportError:
         print("ray not installed: the Ray rows are skipped (pip install -e '.[ray]')")
-    t_serial, ref = timed("serial", None, test, val, cfg)
-    print(f"{'serial':>8s}            {t_serial:7.1f} s   1.00x")
+    print("executor  workers    wall   speed-up   CPU s   CPUs obtained (CPU / wall)")
+    t_serial, c_serial, ref = timed("serial", None, test, val, cfg)
+    print(f"{'serial':>8s}  {1:7d} {t_serial:7.1f} s   1.00x  {c_serial:7.1f}   {c_serial / t_serial:.2f}")
     for kind, workers in runs[1:]:
-        t, js = timed(kind, workers, test, val, cfg)
+        t, c, js = timed(kind, workers, test, val, cfg)
         same = "identical JSON" if js == ref else "JSON DIFFERS"
-        w = f"{workers} worker{'s' if workers != 1 else ' '}"
-        print(f"{kind:>8s} {w} {t:7.1f} s   {t_serial / t:4.2f}x   {same}")
+        cpu = f"{c:7.1f}   {c / t:.2f}" if kind == "process" else "    n/a   n/a (Ray's workers: not ours)"
+        print(f"{kind:>8s}  {workers:7d} {t:7.1f} s   {t_serial / t:4.2f}x  {cpu}   {same}")
+    print("(with the kernel's autogroup scheduling, a busy machine gives this session about the same CPU "
+          "share whatever its process count: compare the CPUs obtained; idle, the pool can get 2)")
     load = os.getloadavg()
     print(f"load average after: {load[0]:.2f} / {load[1]:.2f}")
 
