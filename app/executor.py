@@ -345,8 +345,9 @@ class RayExecutor(Executor):
         return self._remote.remote(replace(task, shared=tuple(_Label(h.label) for h in task.shared)), *refs)
 
     def _wait(self, pending: list[Any]) -> list[Any]:
-        ready, _ = self._ray.wait(pending, num_returns=1)
-        return ready
+        ready, rest = self._ray.wait(pending, num_returns=1)  # block for one, then take every other done
+        more, _ = self._ray.wait(rest, num_returns=len(rest), timeout=0) if rest else ([], [])
+        return ready + more
 
     def _result(self, fut: Any) -> Any:
         return self._ray.get(fut)
