@@ -42,18 +42,51 @@ def error_axis_m(recording: Recording) -> float:
     return max(1.0, 5.0 * sigma_h) if np.isfinite(sigma_h) else 10.0
 
 
-def scene_bounds(recording: Recording) -> tuple[np.ndarray, float]:
-    """Centre (E, N) and half-extent [m] of the horizontal scene (truth, else GNSS)."""
+def scene_bounds(recording: Recording) -> tuple[np.ndarray, np.ndarray]:
+    """Centre (E, N) and half-extents (E, N) [m] of the horizontal scene: ground truth and GNSS fixes,
+    known before the replay starts (at least 5 m each way; 10 m around the origin without either)."""
     pts = []
     if recording.truth is not None and len(recording.truth):
         pts.append(recording.truth.p_n[:, :2])
     if recording.gnss is not None and len(recording.gnss):
         pts.append(recording.gnss.p_n[:, :2])
-    if not pts:
-        return np.zeros(2), 10.0
-    allp = np.concatenate(pts)
+    allp = np.concatenate(pts) if pts else np.zeros((0, 2))
+    allp = allp[np.isfinite(allp).all(axis=1)]
+    if not len(allp):
+        return np.zeros(2), np.full(2, 10.0)
     lo, hi = allp.min(axis=0), allp.max(axis=0)
-    return 0.5 * (lo + hi), float(max(0.5 * np.max(hi - lo), 5.0))
+    return 0.5 * (lo + hi), np.maximum(0.5 * (hi - lo), 5.0)
+
+
+VIEWER_FOV_Y_RAD = math.radians(55.0)
+"""The vertical field of view of a Rerun 3D view (``Eye::DEFAULT_FOV_Y`` of rerun 0.41's viewer; the
+blueprint's ``EyeControls3D`` cannot set it)."""
+TOP_DOWN_ASPECT = 1.0
+"""Width / height the top-down view is framed for: the default layout gives it ~1.2 (3/5 of a 16:9
+window); framing for 1.0 keeps the scene inside a view as narrow as it is tall."""
+FRAME_MARGIN = 1.1
+"""Scene half-extent -> framed half-extent (10 % of margin at the edges)."""
+
+
+def top_down_eye(center_en: np.ndarray, half_en: np.ndarray, aspect: float = TOP_DOWN_ASPECT,
+                 fov_y_rad: float = VIEWER_FOV_Y_RAD) -> tuple[list[float], list[float]]:
+    """Eye position and look target [m, (E, N, U)] of a camera straight above ``center_en`` that frames
+    the half-extents ``half_en`` (with :data:`FRAME_MARGIN`) in a view of ``aspect``: at height h the
+    view shows ``h tan(fov/2)`` north and ``aspect`` times that east of the centre. The eye sits a
+    millimetre-scale step south of the vertical, so "up" on screen (north) is well defined."""
+    t = math.tan(0.5 * fov_y_rad)
+    h = FRAME_MARGIN * max(float(half_en[1]), float(half_en[0]) / aspect) / t
+    e, n = float(center_en[0]), float(center_en[1])
+    return [e, n - 1e-4 * h, h], [e, n, 0.0]
+
+
+def top_down_footprint(position: list[float], aspect: float = TOP_DOWN_ASPECT,
+                       fov_y_rad: float = VIEWER_FOV_Y_RAD) -> tuple[float, float, float, float]:
+    """What a camera at ``position`` looking straight down shows on the ground: (E min, E max, N min,
+    N max) [m] (the inverse of :func:`top_down_eye`; tests check the framing with it)."""
+    hn = position[2] * math.tan(0.5 * fov_y_rad)
+    he = aspect * hn
+    return position[0] - he, position[0] + he, position[1] - hn, position[1] + hn
 
 
 def plot_axis(recording: Recording, trailing_s: float | None) -> Any:
@@ -95,7 +128,7 @@ def blueprint(recording: Recording, runs: tuple[str, ...], live: bool = False,
     """
     import rerun.blueprint as rrb
 
-    center, half = scene_bounds(recording)
+    eye_pos, eye_target = top_down_eye(*scene_bounds(recording))
 
     def trailing(seconds: float) -> Any:
         return rrb.VisibleTimeRanges(
@@ -114,11 +147,8 @@ def blueprint(recording: Recording, runs: tuple[str, ...], live: bool = False,
     overrides: dict[str, Any] = {f"/{run_cov(r)}": [latest] for r in runs}
     overrides.update({f"/{run_position(r)}": [latest] for r in runs})
     overrides.update({f"/{p}": [latest] for p in extra_paths[0]})
-    eye = rrb.EyeControls3D(
-        position=[float(center[0]), float(center[1]) - 0.01 * half, 1.9 * half],
-        look_target=[float(center[0]), float(center[1]), 0.0],
-        eye_up=[0.0, 1.0, 0.0],
-    )
+    # framed on the whole recording's extent (truth and GNSS, known up front), live and in a file
+    eye = rrb.EyeControls3D(position=eye_pos, look_target=eye_target, eye_up=[0.0, 1.0, 0.0])
     world = rrb.Spatial3DView(origin=WORLD, name="top-down (E, N)", time_ranges=history,
                               overrides=overrides, eye_controls=eye)
     left: list[Any] = [world]

@@ -101,3 +101,33 @@ def test_every_plot_view_carries_a_time_axis_range():
         assert axis(v) == (["Absolute", "Absolute"],
                            {"start": int(rec.t_start * 1e9), "end": int(rec.t_end * 1e9)})
         assert v.properties["TimeAxis"].zoom_lock.as_arrow_array().to_pylist() == [False]
+
+
+@pytest.mark.parametrize("live", [True, False])
+def test_top_down_view_frames_the_truth_track(live):
+    """The top-down view's eye (live and in a file) looks straight down on the recording's extent: what
+    it shows with the viewer's 55 degree field of view contains every truth point and GNSS fix, and the
+    track fills at least half of the framed height or width (not a blob in an empty view)."""
+    import dataclasses
+
+    import numpy as np
+
+    from recordings.default import default_recording
+
+    rec = default_recording()
+    # move the drive far from the origin, as a real ENU track that starts elsewhere would be
+    rec = dataclasses.replace(
+        rec, truth=dataclasses.replace(rec.truth, p_n=rec.truth.p_n + [300.0, -120.0, 0.0]),
+        gnss=dataclasses.replace(rec.gnss, p_n=rec.gnss.p_n + [300.0, -120.0, 0.0]))
+    bp = B.blueprint(rec, ("ekf", "wekf"), live=live)
+    world = bp.root_container.contents[0].contents[0]
+    eye = world.properties["EyeControls3D"]
+    pos = eye.position.as_arrow_array().to_pylist()[0]
+    target = eye.look_target.as_arrow_array().to_pylist()[0]
+    assert abs(pos[0] - target[0]) < 1e-2 and abs(pos[1] - target[1]) < 1e-2 and pos[2] > 0  # straight down
+    e0, e1, n0, n1 = B.top_down_footprint(pos)
+    pts = np.concatenate([rec.truth.p_n[:, :2], rec.gnss.p_n[:, :2]])
+    assert (pts[:, 0] > e0).all() and (pts[:, 0] < e1).all()
+    assert (pts[:, 1] > n0).all() and (pts[:, 1] < n1).all()
+    span = pts.max(axis=0) - pts.min(axis=0)
+    assert max(span[0] / (e1 - e0), span[1] / (n1 - n0)) > 0.5
