@@ -175,6 +175,7 @@ class RerunLogger:
     ellipses: bool = True
     error_rate_hz: float = 0.0  # > 0: the error plot's rows decimated to this rate (0: every epoch)
     _rec_t: float = field(default=-np.inf, init=False)  # recording streams sent up to here
+    _imu_shed_from: float | None = field(default=None, init=False)  # IMU plots not sent after this time
     _cursors: dict[str, _Cursor] = field(default_factory=dict, init=False)
 
     def __post_init__(self) -> None:
@@ -319,6 +320,15 @@ class RerunLogger:
             return
         R = self.recording
         step = self.config.imu_decimation * max(1, self.imu_stride)
+        if not self.imu_plots:  # shed: remember where the plots stop
+            if self._imu_shed_from is None and R.imus:
+                self._imu_shed_from = t0
+        elif self._imu_shed_from is not None:  # plots resume: break their lines over the shed stretch
+            t_gap = 0.5 * (max(self._imu_shed_from, float(R.t_start)) + t0)
+            for imu_id in R.imus:
+                for path in (imu_acc(imu_id), imu_gyro(imu_id)):
+                    self._send(path, np.array([t_gap]), rr.Clear.columns(is_recursive=[False]))
+            self._imu_shed_from = None
         for imu_id, s in R.imus.items() if self.imu_plots else ():
             a, b = np.searchsorted(s.t, [t0, t_until], side="right")
             sel = np.arange(a, b)

@@ -170,3 +170,48 @@ def test_deferred_file_equals_immediate_file(tmp_path):
         a, b = joined
         keep = np.concatenate([[True], np.any(np.diff(b, axis=0) != 0, axis=1)])  # drop extra joints
         assert np.array_equal(a, b[keep]), ent
+
+
+class _RowStream:
+    """Records every ``send_columns`` as (entity, times [s], archetype of its first column)."""
+
+    def __init__(self):
+        self.rows: list[tuple[str, np.ndarray, str]] = []
+
+    def log(self, *a, **k):
+        pass
+
+    def send_columns(self, path, indexes, columns, strict=None):
+        t = indexes[0].as_arrow_array().cast(pa.int64()).to_numpy() / 1e9
+        self.rows.append((path, t, list(columns)[0].component_descriptor().archetype))
+
+
+def test_shed_imu_stretch_is_a_gap_not_a_line():
+    """Live shedding at level 2 sends no IMU plots; when they resume, each IMU series gets one Clear
+    inside the shed stretch (rerun 0.41's scalar plots break their line at a Clear), so the plot shows a
+    hole instead of a straight line across data that was never sent. Level 1 (coarser) makes no gap."""
+    from app.live_backlog import live_plan
+
+    R = tiny_recording(duration=12.0)
+    s = _RowStream()
+    lg = L.RerunLogger(s, R, ("ekf",), L.LayoutConfig(imu_decimation=1))
+    levels = {0: 0, 1: 1, 2: 1, 3: 2, 4: 2, 5: 2, 6: 0, 7: 0, 8: 2, 9: 1, 10: 0, 11: 0}  # per second
+    for k in range(12):
+        p = live_plan(levels[k], 1.0)
+        lg.imu_stride, lg.imu_plots = p.imu_stride, p.imu_plots
+        lg.log_recording(float(k + 1))
+    acc = [(t, a) for path, t, a in s.rows if path == "imu/RL/acc"]
+    clears = np.concatenate([t for t, a in acc if a.endswith("Clear")])
+    data = np.concatenate([t for t, a in acc if a.endswith("Scalars")])
+    # shed (level 2) over (3, 6] and (8, 9]: no samples there, one clear in each stretch
+    assert not ((data > 3.0) & (data <= 6.0)).any() and not ((data > 8.0) & (data <= 9.0)).any()
+    assert clears.size == 2
+    assert 3.0 < clears[0] < 6.0 and 8.0 < clears[1] < 9.0
+    # ... between the last sample before and the first one after each stretch
+    for c in clears:
+        assert data[data < c].max() <= np.floor(c) and data[data > c].min() > np.floor(c)
+    # level 1 (coarser, 4x) is no gap: samples every 4th over (1, 3]
+    mid = data[(data > 1.0) & (data <= 3.0)]
+    assert mid.size > 0 and np.allclose(np.diff(mid), 4 / 100.0)
+    gyro_clears = [t for path, t, a in s.rows if path == "imu/RR/gyro" and a.endswith("Clear")]
+    assert len(gyro_clears) == 2  # every IMU series, acc and gyro
