@@ -187,15 +187,23 @@ def live_plan(level: int, live_log_s: float) -> LivePlan:
 
 
 class BacklogMeter:
-    """Thread-safe: the engine notes what it sent (:meth:`sent`), the probe what the viewer holds
-    (:meth:`report`); :meth:`backlog_s` is the wall age of the newest data the viewer has."""
+    """Thread-safe: the engine notes what it sent (:meth:`sent`), the probes what their viewers hold
+    (:meth:`report`); :meth:`backlog_s` is the wall age of the newest data the *slowest* viewer has.
+
+    Several viewers (pages) can be open at once, each reporting under its own id; the backlog is the
+    largest over the viewers that reported within ``policy.stale_s`` (a closed or hidden page stops
+    counting then). Why the slowest: a viewer that ingests less than is sent falls behind without bound
+    however fast the others are, and shedding is what lets it catch up."""
+
+    MAX_VIEWERS = 64  # reports from more distinct ids than this drop the stalest (a page reload is a new id)
 
     def __init__(self, policy: ShedPolicy | None = None, clock: Callable[[], float] | None = None) -> None:
         self.policy = policy or ShedPolicy()
         self._clock = clock or time.monotonic
         self._lock = threading.Lock()
         self._sent: dict[str, tuple[list[float], list[float]]] = {}  # recording id -> (t, wall)
-        self._viewer: dict[str, tuple[float, float]] = {}  # recording id -> (t_last, wall of report)
+        # viewer id -> recording id -> (t_last, wall of the report)
+        self._viewers: dict[str, dict[str, tuple[float, float]]] = {}
         self.reports = 0
 
     def sent(self, recording_id: str, t: float) -> None:
@@ -209,25 +217,29 @@ class BacklogMeter:
                 if len(ts) > 4096:  # keep the last hour or so at 1 send/s
                     del ts[:1024], walls[:1024]
 
-    def report(self, recordings: list[ViewerRecording]) -> None:
-        """A viewer's state: the newest time it holds of each recording."""
+    def report(self, recordings: list[ViewerRecording], viewer: str = "") -> None:
+        """Viewer ``viewer``'s state: the newest time it holds of each recording."""
         now = self._clock()
         with self._lock:
             self.reports += 1
+            held = self._viewers.pop(viewer, {})
             for r in recordings:
                 rid = r.store_id.rsplit(":", 1)[-1]
                 if r.t_last is not None:
-                    self._viewer[rid] = (r.t_last, now)
+                    held[rid] = (r.t_last, now)
+            self._viewers[viewer] = held  # newest report last (dicts keep insertion order)
+            while len(self._viewers) > self.MAX_VIEWERS:
+                del self._viewers[next(iter(self._viewers))]
 
     def backlog_s(self, recording_id: str) -> float | None:
-        """Wall seconds since the engine sent the newest data the viewer holds of ``recording_id``
-        (0 when the viewer has everything sent; ``None`` without a fresh report)."""
+        """Wall seconds since the engine sent the newest data the slowest fresh viewer holds of
+        ``recording_id`` (0 when every viewer has everything sent; ``None`` without a fresh report)."""
         now = self._clock()
         with self._lock:
-            v = self._viewer.get(recording_id)
-        if v is None or now - v[1] > self.policy.stale_s:
-            return None
-        return self.latency_s(recording_id, v[0])
+            views = [v[recording_id][0] for v in self._viewers.values()
+                     if recording_id in v and now - v[recording_id][1] <= self.policy.stale_s]
+        lags = [lag for lag in (self.latency_s(recording_id, t) for t in views) if lag is not None]
+        return max(lags) if lags else None
 
     def latency_s(self, recording_id: str, t_view: float) -> float | None:
         """How long ago the engine sent the first data after recording time ``t_view`` (what a viewer

@@ -4,7 +4,8 @@
 the child's web server unchanged, except the viewer's ``index.html``, which gets one extra script
 (:data:`PROBE_JS`). Once a second it reads the wasm viewer's own state (``window._handle.
 viewer_state()``, the encoded viewer-control ``GetStateResponse`` of rerun-sdk 0.41, computed without
-waiting for a frame) and posts the bytes to ``/wekf/viewer-state`` on the same origin, where
+waiting for a frame) and posts the bytes to ``/wekf/viewer-state?viewer=<id>`` (a random id per page
+load) on the same origin, where
 :class:`ViewerProbe` decodes them into a :class:`app.live_backlog.BacklogMeter`. Nothing else in the
 viewer changes; a page that cannot run the script (no ``_handle`` yet) simply reports nothing.
 
@@ -18,6 +19,7 @@ import contextlib
 import logging
 import threading
 import urllib.error
+import urllib.parse
 import urllib.request
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any
@@ -33,13 +35,15 @@ PROBE_JS = """<script>
 (function () {
   // wekf: report the viewer's own state (what it has ingested) once a second; see app/viewer_probe.py
   let busy = false;
+  const id = Math.random().toString(36).slice(2, 12);  // this page's viewer (a reload is a new one)
   setInterval(function () {
     const h = window._handle;
     if (busy || !h || typeof h.viewer_state !== "function") return;
     let bytes;
     try { bytes = h.viewer_state(); } catch (e) { return; }
     busy = true;
-    fetch("STATE_PATH", {method: "POST", body: bytes, headers: {"Content-Type": "application/octet-stream"}})
+    fetch("STATE_PATH?viewer=" + id,
+          {method: "POST", body: bytes, headers: {"Content-Type": "application/octet-stream"}})
       .catch(function () {}).finally(function () { busy = false; });
   }, 1000);
 })();
@@ -71,16 +75,18 @@ class ViewerProbe:
                 log.debug("viewer page: " + format, *args)
 
             def do_POST(self) -> None:  # noqa: N802 - the stdlib's name
-                if self.path != STATE_PATH:
+                path, _, query = self.path.partition("?")
+                if path != STATE_PATH:
                     self._reply(404, b"")
                     return
+                viewer = urllib.parse.parse_qs(query).get("viewer", [""])[0][:32]
                 n = int(self.headers.get("Content-Length") or 0)
                 if not 0 <= n <= MAX_STATE_BYTES:
                     self._reply(413, b"")
                     return
                 body = self.rfile.read(n)
                 try:
-                    probe.meter.report(decode_viewer_state(body))
+                    probe.meter.report(decode_viewer_state(body), viewer)
                 except ValueError as exc:
                     log.debug("undecodable viewer state (%d bytes): %s", len(body), exc)
                 self._reply(204, b"")

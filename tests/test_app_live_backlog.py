@@ -91,6 +91,31 @@ def test_backlog_meter_is_the_age_of_the_first_send_the_viewer_lacks():
     assert m.backlog_s("r1") is None  # the report went stale (viewer closed or hidden)
 
 
+def test_backlog_is_the_slowest_fresh_viewers():
+    """Two pages open: the backlog is the larger one whichever reported last; a page that stopped
+    reporting (closed, hidden) stops counting after stale_s; a page without the recording (still
+    loading, another generation) does not count."""
+    clk = _Clock()
+    m = BacklogMeter(ShedPolicy(stale_s=5.0), clock=clk)
+    for k in range(10):  # data up to t = 10 ... 19, sent at wall 100 ... 109
+        m.sent("r1", 10.0 + k)
+        clk.now += 1.0
+    m.report([ViewerRecording("Recording:wekf:r1", 0.0, 13.0, 13.0)], viewer="slow")  # lacks t=14 (wall 104)
+    m.report([ViewerRecording("Recording:wekf:r1", 0.0, 19.0, 19.0)], viewer="fast")  # has everything
+    m.report([ViewerRecording("Recording:wekf:old", 0.0, 5.0, 5.0)], viewer="other")
+    assert m.backlog_s("r1") == pytest.approx(6.0)  # the slow one, although the fast one reported last
+    clk.now += 3.0
+    m.report([ViewerRecording("Recording:wekf:r1", 0.0, 19.0, 19.0)], viewer="fast")
+    assert m.backlog_s("r1") == pytest.approx(9.0)  # the slow page's report is 3 s old: still counts
+    clk.now += 3.0
+    assert m.backlog_s("r1") == 0.0  # 6 s old: stale, only the fast page counts
+    m.report([ViewerRecording("Recording:wekf:r1", 0.0, 15.0, 15.0)], viewer="slow")  # it caught up a bit
+    assert m.backlog_s("r1") == pytest.approx(clk.now - 106.0)
+    for i in range(2 * BacklogMeter.MAX_VIEWERS):  # many reloads: the ids are bounded
+        m.report([], viewer=f"reload{i}")
+    assert len(m._viewers) == BacklogMeter.MAX_VIEWERS
+
+
 def test_shedder_escalates_while_the_viewer_falls_behind_and_recovers():
     clk = _Clock()
     m = BacklogMeter(clock=clk)
@@ -145,9 +170,9 @@ def test_viewer_probe_serves_the_page_with_the_probe_and_takes_reports():
         assert page == b"<html><body>viewer" + PROBE_JS.encode() + b"</body></html>"
         assert urllib.request.urlopen(base + "/re_viewer_bg.wasm", timeout=10).read() == b"\x00wasm\x01"
         state = (DATA / "viewer_state_rerun_0.41.bin").read_bytes()
-        req = urllib.request.Request(base + STATE_PATH, data=state, method="POST")
+        req = urllib.request.Request(base + STATE_PATH + "?viewer=page1", data=state, method="POST")
         assert urllib.request.urlopen(req, timeout=10).status == 204
-        assert meter.reports == 1
+        assert meter.reports == 1 and list(meter._viewers) == ["page1"]  # the page's own id
         meter.sent("exp1", 1705.99)
         assert meter.backlog_s("exp1") == 0.0
     finally:
