@@ -29,6 +29,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=REPO / "docs" / "screenshot.png")
     ap.add_argument("--outage", default="60:80", help="GNSS outage A:B [s of recording] ('' for none)")
+    ap.add_argument("--runs", default=None, help="runs to replay (wekf serve's default)")
+    ap.add_argument("--no-shed", action="store_true", help="ServeConfig(shed=False): every display-rate row")
     ap.add_argument("--load-timeout", type=float, default=240.0)
     args = ap.parse_args()
     from bench_rerun_live import viewer_holds
@@ -41,11 +43,11 @@ def main() -> int:
 
     rec = load_recording(None, None)
     layout = LayoutConfig(imu_decimation=live_imu_decimation(rec))
-    ns = argparse.Namespace(recording=None, runs=None, imu=None, checkpoint=None, gnss_r_scale=1.0,
-                            wminet_r_scale=1.0, heading="gnss")
+    ns = argparse.Namespace(recording=None, runs=args.runs, imu=None, checkpoint=None, gnss_r_scale=1.0,
+                            wminet_r_scale=1.0)
     session = build_session(ns, layout=layout, recording=rec)
     cfg = ServeConfig(grpc_port=free_port("127.0.0.1", 29876), web_port=free_port("127.0.0.1", 29090),
-                      panel_port=free_port("127.0.0.1", 28080), playing=False)
+                      panel_port=free_port("127.0.0.1", 28080), playing=False, shed=not args.no_shed)
     outage = tuple(float(v) for v in args.outage.split(":")) if args.outage else None
     with LiveServer(session, cfg, engine_config=EngineConfig(layout=layout)) as srv, sync_playwright() as pw:
         engine = srv.engine
@@ -83,6 +85,11 @@ def main() -> int:
         print(f"{args.out}: t={engine.status.t:.1f} s, viewer caught up {time.time() - t_end - 4.0:.1f} s "
               "after the end")
         browser.close()
+        hist = list(engine.shedder.history) if engine.shedder is not None else []
+        levels = [h[2] for h in hist]
+        print(f"engine sends: {len(hist)}; shedding level 0/1/2: "
+              + "/".join(str(levels.count(k)) for k in range(3)) + "; the last 20: "
+              + "".join(str(v) for v in levels[-20:]))
     return 0
 
 
