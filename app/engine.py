@@ -84,7 +84,8 @@ class EngineConfig:
 
 @dataclass
 class Command:
-    """One control request. ``kind``: play, pause, speed, restart, seek, switch, outage, barrier, stop."""
+    """One control request. ``kind``: play, pause, speed, restart, seek, switch, outage, barrier, stop;
+    call (``value(engine)`` runs in the engine thread: app.engine_smooth captures and logs there)."""
 
     kind: str
     value: Any = None
@@ -399,6 +400,8 @@ class ReplayEngine:
                 self._apply_switch(run, OUTAGE_SWITCH, self._outage)
         elif k == "barrier":
             pass
+        elif k == "call":
+            cmd.value(self)
         elif k == "stop":
             return False
         else:

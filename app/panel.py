@@ -3,7 +3,8 @@
 Layout: viser's 3D scene is the top-down view (:mod:`app.panel_scene`: truth, every run's track,
 GNSS and WMINet fixes, covariance ellipses, drawn live); the fixed column beside it starts with the
 readouts (time, PRMSE, update and gated counts, always in sight), then transport, GNSS outage, and
-per run the switches that run has (no WMINet controls for a GNSS-only run) with R multiples.
+per run the switches that run has (no WMINet controls for a GNSS-only run) with R multiples, and (when
+the runs record the smoother store) "smooth so far" with its progress (:mod:`app.engine_smooth`).
 
 The panel never touches filter state: every control turns into a :class:`app.engine.Command` on the
 engine's queue (viser runs browser callbacks on a pool of threads, concurrently). A small refresh
@@ -112,8 +113,9 @@ class ControlPanel:
         main = self.server.gui.main_panel  # docked beside the top-down view, wide enough for the table
         main.dock_right()
         main.set_width(PANEL_WIDTH_PX)
-        self._build()
         self.scene = LiveScene(self.server, engine, k_sigma)
+        self.smoother: Any = None  # app.engine_smooth.LiveSmoother, when the runs can be smoothed
+        self._build()
         self._refresh_s = refresh_s
         self._thread = threading.Thread(target=self._refresh_loop, name="wekf-panel", daemon=True)
         self._thread.start()
@@ -152,9 +154,46 @@ class ControlPanel:
             outage.on_update(lambda _e: self._shown(eng.set_outage(outage.value)))
             self.handles.update({"play": play, "restart": restart, "speed": speed, "time": tslider,
                                  "outage": outage})
+        self._add_smoother()
         for name, rs in st.runs.items():
             with gui.add_folder(f"Run {name}"):
                 self._add_run_controls(name, rs.switches, self.uses.get(name, ()))
+
+    def _add_smoother(self) -> None:
+        """The "smooth so far" button, its progress bar and readout (only when the runs record the store)."""
+        from .engine_smooth import LiveSmoother, SmoothProgress, can_smooth, progress_text
+
+        if not can_smooth(self.engine):
+            return
+        gui = self.server.gui
+        t0 = self.engine.status.t_start
+        with gui.add_folder("Smoother"):
+            button = gui.add_button("smooth so far")
+            bar = gui.add_progress_bar(0.0, animated=False)
+            text = gui.add_markdown(progress_text(SmoothProgress(), t0))
+        self.handles.update({"smooth": button, "smooth_progress": bar, "smooth_text": text})
+
+        def on_progress(p: Any) -> None:
+            bar.value = 100.0 * p.fraction
+            bar.animated = p.busy
+            text.content = progress_text(p, t0)
+
+        self.smoother = LiveSmoother(self.engine, on_progress=on_progress, on_result=self._draw_smoothed)
+        button.on_click(self._on_smooth)
+
+    def _on_smooth(self, _event: Any) -> None:
+        """The button: start a job (returns at once; a press while one runs is refused and says so)."""
+        from .engine_smooth import progress_text
+
+        if not self.smoother.start():
+            t0 = self.engine.status.t_start
+            self.handles["smooth_text"].content = progress_text(self.smoother.progress, t0).replace(
+                "</small>", " (already running)</small>")
+
+    def _draw_smoothed(self, generation: int, smoothed: dict[str, Any]) -> None:
+        with self._refresh_lock:
+            for run, h in smoothed.items():
+                self.scene.draw_smoothed(generation, run, h.p_n)
 
     def _add_run_controls(self, run: str, sw: dict[str, Any], kinds: tuple[str, ...]) -> None:
         """The switch and the R multiple of every measurement kind in ``kinds`` (what the run uses)."""

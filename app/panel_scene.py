@@ -122,9 +122,27 @@ class LiveScene:
         # straight above, nudged south so "up" on screen is north (a view along +z has no up)
         cam.position = (float(centre[0]), float(centre[1]) - 0.02 * span, 1.1 * span)
 
+    def draw_smoothed(self, generation: int, run: str, p_n: np.ndarray) -> bool:
+        """Draw a run's smoothed track (engine generation ``generation``; dropped when the scene has
+        moved on to another). Call under the panel's refresh lock. Returns whether it was drawn."""
+        from .smooth_log import smoothed_color
+
+        if generation != self.engine.status.generation or len(p_n) < 2:
+            return False
+        if self._generation != generation:  # the scene has not seen this generation yet: catch up first
+            self._reset()
+            self._generation = generation
+        self._smoothed[run] = self.scene.add_line_segments(
+            f"/runs/{run}/smoothed", segments(p_n, 2 * TRACK_Z), smoothed_color(self._runs.index(run)),
+            thickness=2.5, thickness_units="screen")
+        return True
+
     def _reset(self) -> None:
         for s in getattr(self, "_series", {}).values():
             s.clear()
+        for h in getattr(self, "_smoothed", {}).values():
+            h.remove()
+        self._smoothed: dict[str, Any] = {}  # run -> the smoothed track's node
         self._series: dict[str, _Series] = {"gnss": _Series(self.scene, "/gnss", GNSS_COLOR, "points", 0.25)}
         for i, name in enumerate(self._runs):
             self._series[f"{name}.track"] = _Series(self.scene, f"/runs/{name}/track", run_color(i), "line",

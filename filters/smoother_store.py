@@ -217,6 +217,18 @@ class SmootherStore:
         return SmootherEpochs(nom[:, 0].copy(), nom[:, 1].copy(), unpack_sym(cov[:, 0]),
                               unpack_sym(cov[:, 1]), C)
 
+    def frozen(self) -> SmootherStore:
+        """The rows so far as a store that later :meth:`mark` calls on this one never write into (to
+        smooth in another thread while this store grows). Cheap: the closed chunks are shared (their rows
+        are never written again), the last chunk, which holds the gain of the newest row, is copied. A
+        :meth:`restore` to fewer rows reuses chunks: a frozen view taken before it is stale."""
+        out = SmootherStore()
+        out.n = self.n
+        out._P_last = None if self._P_last is None else self._P_last.copy()
+        out._nom, out._cov, out._gain = ([*lst[:-1], lst[-1].copy()] if lst else []
+                                         for lst in (self._nom, self._cov, self._gain))
+        return out
+
     def snapshot(self) -> StoreSnapshot:
         return StoreSnapshot(self.n, copy.deepcopy(self.log),
                              None if self._P_last is None else self._P_last.copy())
