@@ -4,9 +4,9 @@ A :class:`LiveSmoother` job has three steps, two of them in the engine thread (t
 touches filter state or logs to Rerun, :mod:`app.engine`), reached through an engine ``call`` command:
 
 1. capture (engine thread, between steps): per run a frozen view of the Tracker's smoother store
-   (:meth:`filters.smoother_store.SmootherStore.frozen`: the closed storage chunks shared, the last one
-   copied, so the replay can keep marking epochs), its filtered history and IMU geometry, and the
-   engine's generation and time;
+   (:meth:`filters.smoother_store.SmootherStore.frozen`: the storage chunks shared, no copy, while the
+   replay keeps marking epochs after them), its filtered history and IMU geometry, and the engine's
+   generation and time;
 2. smoothing (a background thread): :func:`filters.smoother.smooth_history` run by run, the progress
    published after each run (the backward pass is compiled ``nogil``; building the history rows is
    Python and shares the interpreter with the engine thread, which keeps stepping);

@@ -262,7 +262,12 @@ class LiveServer:
         runs = tuple(s.name for s in self.session.specs)
         rr_stream = rr.RecordingStream("wekf",
                                        recording_id=f"wekf-{recording.name}-{os.getpid()}-{generation}")
-        bp = blueprint(recording, runs, live=True, live_history_s=self.config.history_s)
+        extra: tuple[tuple[str, ...], tuple[str, ...]] = ((), ())
+        if all(getattr(s.config, "store_smoother", False) for s in self.session.specs):
+            from .smooth_log import smoothed_blueprint_paths  # the panel's "smooth so far" tracks
+
+            extra = smoothed_blueprint_paths(runs)
+        bp = blueprint(recording, runs, live=True, live_history_s=self.config.history_s, extra_paths=extra)
         rr_stream.connect_grpc(self.grpc_url, default_blueprint=bp)
         rr_stream.send_blueprint(bp)
         if self._streams:  # an older generation: flush and close it

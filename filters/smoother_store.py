@@ -218,15 +218,15 @@ class SmootherStore:
                               unpack_sym(cov[:, 1]), C)
 
     def frozen(self) -> SmootherStore:
-        """The rows so far as a store that later :meth:`mark` calls on this one never write into (to
-        smooth in another thread while this store grows). Cheap: the closed chunks are shared (their rows
-        are never written again), the last chunk, which holds the gain of the newest row, is copied. A
-        :meth:`restore` to fewer rows reuses chunks: a frozen view taken before it is stale."""
+        """The rows so far as a store that later :meth:`mark` calls on this one do not change (to smooth
+        in another thread while this store grows). No copy: the chunks are shared, since marking only
+        writes rows at or after ``n`` and the gain of row ``n - 1``, which :meth:`epochs` zeroes for the
+        frozen view (its last row) anyway. A :meth:`restore` to fewer rows rewrites shared chunks: a
+        frozen view taken before it is stale (the engine drops such a job: app.engine_smooth)."""
         out = SmootherStore()
         out.n = self.n
         out._P_last = None if self._P_last is None else self._P_last.copy()
-        out._nom, out._cov, out._gain = ([*lst[:-1], lst[-1].copy()] if lst else []
-                                         for lst in (self._nom, self._cov, self._gain))
+        out._nom, out._cov, out._gain = list(self._nom), list(self._cov), list(self._gain)
         return out
 
     def snapshot(self) -> StoreSnapshot:

@@ -114,6 +114,27 @@ def test_smoothing_after_restore_equals_a_straight_run():
     np.testing.assert_allclose(again.P_pp, straight.P_pp, atol=1e-12)
 
 
+def test_a_frozen_store_is_untouched_by_later_epochs(monkeypatch):
+    """SmootherStore.frozen (wekf serve's "smooth so far" snapshot), across chunk boundaries (small
+    chunks): smoothing the frozen view after the run went on equals a run stopped at the freeze."""
+    from filters import smoother_store
+    from filters.smoother import smooth_history
+
+    monkeypatch.setattr(smoother_store, "CHUNK", 16)
+    rec, cfg = _sim(2, 20.0, store_smoother=True)
+    trk = Tracker(rec, cfg)
+    trk.advance_to(rec.t_start + 9.0)
+    frozen, hist = trk.smoother_store.frozen(), trk.history
+    assert len(frozen) == len(hist.t) > 2 * 16 and len(frozen._nom) > 2
+    stopped = trk.smoothed_history()
+    trk.advance_to(rec.t_start + 16.0)
+    assert len(trk.smoother_store) > len(frozen)
+    again = smooth_history(frozen, hist, trk.geom)
+    np.testing.assert_array_equal(again.p_n, stopped.p_n)
+    np.testing.assert_array_equal(again.P_pp, stopped.P_pp)
+    assert np.abs(trk.smoothed_history().p_n[:len(hist.t)] - stopped.p_n).max() > 1e-6  # it did move on
+
+
 @pytest.mark.slow
 def test_smoothed_nees_in_band_and_error_below_filtered_over_20_seeds():
     """20 seeds x 40 s, GNSS-only, filter matched to the simulator: the Monte Carlo mean of the smoothed

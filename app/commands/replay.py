@@ -13,7 +13,6 @@ import shlex
 import shutil
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -120,8 +119,9 @@ def run(args: argparse.Namespace) -> int:
     session = build_session(args, layout=layout, recording=recording)
     smooth = bool(getattr(args, "smooth", False))
     if smooth:  # record what the backward pass needs (opt-in: the default replay is unchanged)
-        session.specs = tuple(replace(sp, config=replace(sp.config, store_smoother=True))
-                              for sp in session.specs)
+        from app.engine_smooth import smoothing_specs
+
+        session.specs = smoothing_specs(session.specs)
     announce_compile()
     out = Path(args.rrd) if args.rrd else Path("out") / f"wekf-{_safe(recording.name)}.rrd"
     runs = tuple(s.name for s in session.specs)

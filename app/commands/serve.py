@@ -48,6 +48,9 @@ def add_parser(subparsers: Any, name: str, help: str) -> argparse.ArgumentParser
                    help="seconds between sends of new results to the viewer (default %(default)g; toggles "
                         "and other events go out at once). Lower is smoother with a fast (GPU) viewer; "
                         "raise it if the viewer's latency readout keeps growing (software rendering)")
+    p.add_argument("--no-smooth", action="store_true",
+                   help="do not record the RTS smoother's per-epoch store (no \"smooth so far\" button in "
+                        "the panel; saves ~2 kB per epoch and run, and ~30 %% of the filter's CPU)")
     return p
 
 
@@ -64,6 +67,10 @@ def run(args: argparse.Namespace) -> int:
     decimation = args.imu_decimation or live_imu_decimation(recording)
     session = build_session(args, layout=LayoutConfig(k_sigma=args.cov_k, imu_decimation=decimation),
                             recording=recording)
+    if not args.no_smooth:  # the panel's "smooth so far" needs the store (its cost: docs/filter.md)
+        from app.engine_smooth import smoothing_specs
+
+        session.specs = smoothing_specs(session.specs)
     cfg = ServeConfig(host=args.host, grpc_port=args.grpc_port, web_port=args.web_port,
                       panel_port=args.panel_port, viewer=args.viewer, native=args.native,
                       playing=not args.paused, wait_for_client=not args.play_now, speed=args.speed,
