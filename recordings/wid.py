@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import logging
+import math
 import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -66,7 +67,7 @@ from recordings.wid_geometry import (
     estimate_wheelbase,
     fix_noise_std,
     fix_velocity,
-    linear_fit,
+    spin_plane_offset,
     truth_from_fixes,
 )
 
@@ -177,7 +178,7 @@ def wid_platform(
     front_track: float,
     wheelbase: float,
     antenna_v: np.ndarray,
-    radial_offsets: dict[str, float] | None = None,
+    spin_offsets: dict[str, tuple[float, float]] | None = None,
     include_radial: bool = True,
     include_car: bool = True,
 ) -> Platform:
@@ -185,8 +186,9 @@ def wid_platform(
     origin at the rear-axle centre at wheel-centre height) with this trial's geometry put in.
 
     Replaced: wheel radii and centres (tracks, wheelbase), ``track_width`` (= rear track), the antenna,
-    and the radial distance of each off-axis DOT (along its x_w; the profile's outboard offset is kept).
-    Hub and chassis lever arms stay the profile's nominal guesses (not observable here).
+    and the in-plane place of each wheel DOT (hub and radial) relative to its axle, ``spin_offsets``:
+    IMU id -> (x, y) in its sensor frame (:func:`recordings.wid_geometry.spin_plane_offset`; the profile's
+    outboard offset along the axle is kept). The chassis lever arm stays the profile's nominal guess.
     """
     base = wid_car(radial=include_radial, rate_hz=DOT_RATE_HZ)
     centers = {
@@ -201,10 +203,11 @@ def wid_platform(
     for spec in base.imus:
         if spec.id == "chassis" and not include_car:
             continue
-        if spec.id.endswith("_radial") and radial_offsets and spec.wheel in radial_offsets:
-            lever = spec.lever_arm.copy()
-            lever[0] = radial_offsets[spec.wheel]
-            spec = replace(spec, lever_arm=lever)
+        if spec.role == "wheel" and spin_offsets and spec.id in spin_offsets:
+            C = np.asarray(spec.C_mount, dtype=np.float64)
+            lever_s = C.T @ np.asarray(spec.lever_arm, dtype=np.float64)  # sensor frame, z = axle
+            lever_s[0], lever_s[1] = spin_offsets[spec.id]
+            spec = replace(spec, lever_arm=C @ lever_s)
         imus.append(spec)
     return replace(
         base,
@@ -222,15 +225,6 @@ def wid_platform(
             "z up (see provenance.estimates.geometry_used for sources)."
         ),
     )
-
-
-def _radial_offset(w_s: np.ndarray, f_s: np.ndarray, min_rate: float = 5.0) -> tuple[float, float, int]:
-    """Radial distance of an off-axis DOT from ``f_x = -r w_z^2 + c`` while spinning fast."""
-    m = np.abs(w_s[:, 2]) > min_rate
-    if m.sum() < 50:
-        return float("nan"), float("nan"), int(m.sum())
-    fit = linear_fit(np.column_stack([-(w_s[m, 2] ** 2), np.ones(int(m.sum()))]), f_s[m, 0])
-    return float(fit.coef[0]), float(fit.rms), fit.n
 
 
 def _axle_tilt(w_s: np.ndarray, min_rate: float = 5.0) -> float:
@@ -472,17 +466,23 @@ def load_wid_trial(
                              "check (std < 5 cm, |x| < 3 m, |y| < 1 m): configured value used")
     antenna_source = {"x": sources[0], "y": sources[1], "z": sources[2]}
 
-    radial_offsets: dict[str, float] = {}
+    # the in-plane place of every wheel DOT relative to its axle, from its own accelerometer (centripetal
+    # and tangential terms; no truth): used where plausible (hub within 5 cm of the axle, radial DOT
+    # 5-30 cm out), else the profile's nominal place
+    spin_offsets: dict[str, tuple[float, float]] = {}
     tilts: dict[str, float] = {}
     for s in raw:
         if s == "CAR":
             continue
-        tilts[FILE_TO_ID[s]] = float(np.rad2deg(_axle_tilt(w_rad[s])))
-        if s in RADIAL_FILES:
-            r, rms, n = _radial_offset(w_rad[s], raw[s][1].acc)
-            w = WHEEL_OF[s.split("_")[0]]
-            radial_offsets[w] = r if np.isfinite(r) and 0.0 < r < 0.3 else 0.15
-            geo[f"radial_offset_{w}"] = {"r": r, "rms": rms, "n": n}
+        imu_id = FILE_TO_ID[s]
+        tilts[imu_id] = float(np.rad2deg(_axle_tilt(w_rad[s])))
+        so = spin_plane_offset(w_rad[s], raw[s][1].acc, 1.0 / DOT_RATE_HZ)
+        r = math.hypot(so.x, so.y)
+        lo, hi = (0.05, 0.3) if s in RADIAL_FILES else (0.0, 0.05)
+        if np.isfinite(r) and lo <= r < hi:
+            spin_offsets[imu_id] = (so.x, so.y)
+        geo[f"spin_offset_{imu_id}"] = {"x": so.x, "y": so.y, "rms": so.rms, "n": so.n,
+                                        "used": imu_id in spin_offsets}
     geo["axle_tilt_deg"] = tilts
     est["geometry"] = geo
     est["geometry_used"] = {
@@ -490,9 +490,9 @@ def load_wid_trial(
         "radii": radii, "rear_track": rear_track, "front_track": front_track, "wheelbase": wheelbase,
         **used,
         "antenna_v": antenna_v.tolist(), "antenna_source": antenna_source,
-        "radial_offsets": radial_offsets,
+        "spin_offsets": spin_offsets,
     }
-    platform = wid_platform(radii, rear_track, front_track, wheelbase, antenna_v, radial_offsets,
+    platform = wid_platform(radii, rear_track, front_track, wheelbase, antenna_v, spin_offsets,
                             include_radial=include_radial, include_car=include_car)
 
     # --- truth and GNSS stream ------------------------------------------------------------------------
@@ -547,8 +547,9 @@ def load_wid_trial(
         "samples)",
         "repairs: only non-zero counts are listed; a key <file>.<rule> counts rows/samples (rules may "
         "overlap, e.g. a NaN row with a duplicated time stamp counts in both)",
-        "hub sensor in-plane phase (x_s at wheel angle 0) is arbitrary; hub and chassis lever arms are "
-        "the nominal guesses of recordings.platforms.wid_car (not observable here)",
+        "wheel DOTs' in-plane place relative to the axle (sensor x, y) from their own accelerometers "
+        "(estimates.geometry.spin_offset_<imu>, recordings.wid_geometry.spin_plane_offset); the outboard "
+        "offsets and the chassis lever arm are the nominal guesses of recordings.platforms.wid_car",
     ]
     log.info("loaded %s in %.2f s (OFF %.4f s, T0 %.4f s, %d fixes)", trial.name, t_total, off, T0,
              fix_rows.size)

@@ -310,3 +310,50 @@ def fix_noise_std(t: np.ndarray, p_n: np.ndarray, moving: np.ndarray, window_s: 
         return np.full(3, np.nan)
     r = np.asarray(res)
     return np.sqrt(np.mean(r * r, axis=0))
+
+
+@dataclass(frozen=True)
+class SpinOffset:
+    """In-plane place of a wheel IMU's accelerometer relative to its spin axis (sensor x, y; z = axle)."""
+
+    x: float  # [m]
+    y: float  # [m]
+    rms: float  # residual of the fit [m/s^2] (gravity and the car's acceleration, rotating with the wheel)
+    n: int  # samples used
+
+
+def spin_plane_offset(w_s: np.ndarray, f_s: np.ndarray, dt: float, min_rate: float = 5.0,
+                      smooth_s: float = 0.02) -> SpinOffset:
+    """Where a wheel IMU's accelerometer sits relative to the axle, from its own samples (no truth).
+
+    A point at ``l = (x, y, .)`` on a body spinning at ``w`` (rad/s, about sensor z) with angular
+    acceleration ``alpha`` feels ``w x (w x l) + alpha x l``: in the sensor frame
+    ``f_x = -w^2 x - alpha y``, ``f_y = -w^2 y + alpha x``. Gravity and the car's own acceleration turn
+    through the sensor frame at the spin rate and average out over the samples spinning faster than
+    ``min_rate``; a constant per axis (the accelerometer biases) is fitted too. ``alpha`` is the
+    derivative of the spin rate smoothed over ``smooth_s``. At 20 rad/s a 1 cm offset is 4 m/s^2, so a few
+    seconds of driving fix it to a millimetre.
+
+    Why it matters: the filter predicts the wheel centre's velocity as the IMU's minus ``w x l``; an
+    offset wrong by ``dl`` adds a speed error of amplitude ``w |dl|`` at the wheel's rotation frequency
+    (0.3 m/s at 7 m/s for 1.3 cm), which a white wheel-speed R can only represent by being huge.
+    """
+    w = np.asarray(w_s, dtype=np.float64)
+    f = np.asarray(f_s, dtype=np.float64)
+    wz = w[:, 2]
+    alpha = np.gradient(kernel_smooth(np.arange(wz.size) * dt, wz, smooth_s), dt)
+    m = np.abs(wz) > min_rate
+    n = int(m.sum())
+    if n < 50:
+        return SpinOffset(float("nan"), float("nan"), float("nan"), n)
+    A = np.zeros((2 * n, 4))
+    A[:n, 0] = -wz[m] ** 2
+    A[:n, 1] = -alpha[m]
+    A[n:, 0] = alpha[m]
+    A[n:, 1] = -wz[m] ** 2
+    A[:n, 2] = 1.0
+    A[n:, 3] = 1.0
+    y = np.concatenate([f[m, 0], f[m, 1]])
+    coef, *_ = np.linalg.lstsq(A, y, rcond=None)
+    rms = float(np.sqrt(np.mean((y - A @ coef) ** 2)))
+    return SpinOffset(float(coef[0]), float(coef[1]), rms, n)
