@@ -49,6 +49,10 @@ class TrackerConfig:
     # IMU ids, None = the hub IMU of every other non-steered wheel the recording has, () = none
     wheel_speed_imus: tuple[str, ...] | None = None
     wheel_radius_rel_std: float = 0.005  # their radius error relative to the mechanized wheel's (1-sigma)
+    # the wheels' common rolling-radius scale, estimated (filters.wheel_scale): prior 1-sigma (0: off) and
+    # the time its random walk takes to reach that sigma again [s]
+    wheel_scale_std: float = 0.01
+    wheel_scale_time_s: float = 600.0
     # the mechanized wheel IMU's axle direction is known to this (hub DOTs: 0.3-1.5 deg axle tilt): its
     # spin leaks into the vehicle rate the other wheels' speeds are predicted with [rad]
     axle_misalignment_rad: float = math.radians(1.0)
@@ -121,7 +125,8 @@ class TrackerConfig:
                "rest_max_rate_dev_rps": self.rest_max_rate_dev_rps,
                "odometry_yaw_interval_s": self.odometry_yaw_interval_s,
                "odometry_yaw_white_rel_std": self.odometry_yaw_white_rel_std,
-               "odometry_yaw_bias_time_s": self.odometry_yaw_bias_time_s}
+               "odometry_yaw_bias_time_s": self.odometry_yaw_bias_time_s,
+               "wheel_scale_time_s": self.wheel_scale_time_s}
         for name, v in pos.items():
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ValueError(f"TrackerConfig.{name} must be a finite number > 0, got {v!r}")
@@ -164,7 +169,7 @@ class TrackerConfig:
         if self.discretization not in ("first", "second", "exact"):
             raise ValueError(f"TrackerConfig.discretization must be first/second/exact, "
                              f"got {self.discretization!r}")
-        for name in ("wheel_radius_rel_std", "axle_misalignment_rad"):
+        for name in ("wheel_radius_rel_std", "axle_misalignment_rad", "wheel_scale_std"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"TrackerConfig.{name} must be finite and >= 0, got {v!r}")

@@ -160,6 +160,44 @@ def mean_wheel_speed(geom: ImuGeometry, t: np.ndarray, w: np.ndarray, t0: float,
     return None if spin.size == 0 else geom.radius * float(spin.mean())
 
 
+@dataclass(frozen=True)
+class PathFit:
+    """The 2D rigid fit (Kabsch) of the dead-reckoned antenna path ``q_i`` to the fixes ``p_i`` while the
+    heading is unknown: ``p = R(delta) (q - q_mean) + p_mean``. ``var_mean``: variance per horizontal axis
+    of the fitted ``p_mean`` (``sigma^2 / n``); ``var_delta``: of ``delta`` (``sigma^2 / sum |q_i -
+    q_mean|^2``), white fix errors of ``sigma`` per axis assumed (:func:`rigid_fit_2d`)."""
+
+    delta: float
+    q_mean: np.ndarray
+    p_mean: np.ndarray
+    var_mean: float
+    var_delta: float
+
+    def map(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """A dead-reckoned point ``q`` (3,) mapped into n (horizontal part; z passes through) and its
+        horizontal covariance (2, 2): the mean's plus the heading's, across ``q - q_mean``."""
+        c, s = math.cos(self.delta), math.sin(self.delta)
+        d = np.asarray(q, dtype=float)[:2] - self.q_mean[:2]
+        r = np.array([c * d[0] - s * d[1], s * d[0] + c * d[1]])
+        p = np.array([self.p_mean[0] + r[0], self.p_mean[1] + r[1], float(q[2])])
+        perp = np.array([-r[1], r[0]])  # d p / d delta
+        return p, np.eye(2) * self.var_mean + self.var_delta * np.outer(perp, perp)
+
+
+def rigid_fit_2d(Q: np.ndarray, Pf: np.ndarray, sigma: float) -> PathFit | None:
+    """The 2D rigid fit of points ``Q`` (n, 3) to ``Pf`` (n, 3) (rotation about the vertical and
+    translation, least squares); None when ``Q`` has no horizontal spread."""
+    qm, pm = Q.mean(axis=0), Pf.mean(axis=0)
+    qc = Q[:, :2] - qm[:2]
+    pc = Pf[:, :2] - pm[:2]
+    spread2 = float(np.sum(qc * qc))
+    if spread2 <= 0.0:
+        return None
+    H = qc.T @ pc
+    delta = math.atan2(H[0, 1] - H[1, 0], H[0, 0] + H[1, 1])
+    return PathFit(delta, qm, pm, sigma**2 / len(Q), sigma**2 / spread2)
+
+
 @dataclass
 class HeadingSnapshot:
     """Everything :class:`HeadingAligner` changes as the filter runs."""
@@ -179,9 +217,15 @@ class HeadingSnapshot:
     n_still: int = 0
     sum_still: np.ndarray | None = None
     varsum_still: np.ndarray | None = None
+    # (antenna estimate, fix, sigma) of the fixes taken while driving forward or standing since the last
+    # break of the dead-reckoned path (an IMU gap), and their rigid fit, for gnss_reference (None: too few)
+    ref_pairs: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=list)
+    ref_moving: int = 0  # how many of them were taken while driving
+    fit: PathFit | None = None
 
     def copy(self) -> HeadingSnapshot:
-        return replace(self, pairs=list(self.pairs), rejected=list(self.rejected))
+        return replace(self, pairs=list(self.pairs), rejected=list(self.rejected),
+                       ref_pairs=list(self.ref_pairs))
 
 
 class HeadingAligner:
@@ -256,10 +300,20 @@ class HeadingAligner:
             s.n_still = 0
             s.p_gnss, s.var_gnss = np.array(p_fix, dtype=float), var
 
-    def gnss_reference(self) -> tuple[np.ndarray, np.ndarray] | None:
-        """While aligning: the reference point (vehicle origin) from GNSS alone and its covariance (3, 3):
-        the antenna estimate minus the antenna's height; its horizontal offset, in an unknown direction,
-        adds |offset|^2 / 2 per horizontal axis. None before the first fix."""
+    def gnss_reference(self, x: NominalState | None = None, dt: float = 0.0
+                       ) -> tuple[np.ndarray, np.ndarray, bool] | None:
+        """While aligning: the reference point (vehicle origin) and its covariance (3, 3), and whether it
+        moves with the state (True) or is held from the last fix (False). None before the first fix.
+
+        From GNSS alone: the antenna estimate (:meth:`_follow_gnss`: the latest fix, or the mean of a
+        standstill's fixes) minus the antenna's height; its horizontal offset, in an unknown direction,
+        adds |offset|^2 / 2 per horizontal axis. With the state ``x`` (``dt`` = time - state time) and a
+        path fit (:class:`PathFit` of every fix so far taken while driving forward or standing, kept by
+        :meth:`collect`): the dead-reckoned reference point mapped by the fit, when that is the smaller
+        horizontal variance. The
+        dead-reckoned path is right up to a rotation about the vertical and a translation (wheel speed +
+        NHC), so every fix so far locates the current point, not only the newest: the fit's variance
+        falls as ~``4 sigma^2 / n`` over ``n`` fixes, where the newest fix alone has ``sigma^2``."""
         s = self.s
         if s.p_gnss is None or s.var_gnss is None:
             return None
@@ -267,7 +321,16 @@ class HeadingAligner:
         p = s.p_gnss - np.array([0.0, 0.0, ant[2]])
         P = np.diag(s.var_gnss)
         P[:2, :2] += np.eye(2) * 0.5 * float(ant[0] ** 2 + ant[1] ** 2)
-        return p, P
+        if x is None or s.fit is None:
+            return p, P, False
+        q, _ = point_position(x, self.geom, np.zeros(3))
+        pf, Pf = s.fit.map(q + x.v_n * dt)
+        if np.trace(Pf) >= np.trace(P[:2, :2]):
+            return p, P, False
+        P_fit = P.copy()
+        P_fit[:2, :2] = Pf
+        P_fit[:2, 2] = P_fit[2, :2] = 0.0
+        return np.array([pf[0], pf[1], p[2]]), P_fit, True
 
     # --- alignment --------------------------------------------------------------------------------
     def collect(self, ekf: ESEKF, t: float, p_fix: np.ndarray, std: np.ndarray, imu_t: np.ndarray,
@@ -281,16 +344,34 @@ class HeadingAligner:
         s.t_last_fix = t
         mv = "other" if t_prev is None else self.motion(imu_t, imu_w, recording, t_prev, t)
         self._follow_gnss(p_fix, std, mv == "still")
-        if mv != "forward":
+        if mv == "other":
             return None
         x = ekf.x
         q, _ = point_position(x, self.geom, self.geom.antenna_v)
         q = q + x.v_n * (t - ekf.t)
+        ref = s.ref_pairs
+        ref.append((q, p_fix, std))
+        s.ref_moving += mv == "forward"
+        if len(ref) > self.cfg.align_max_fixes:
+            del ref[0]
+        s.fit = rigid_fit_2d(np.array([a for a, _, _ in ref]), np.array([b for _, b, _ in ref]),
+                             float(np.mean([c[0] for _, _, c in ref]))) if s.ref_moving >= 2 else None
+        if mv != "forward":
+            return None
         pairs = s.pairs
         pairs.append((q, p_fix, std))
         if len(pairs) > self.cfg.align_max_fixes:
             del pairs[0]
         return self._try_align(ekf, t)
+
+    def path_break(self, alignment: bool = True) -> None:
+        """The dead-reckoned path is no longer rigid with the part before: the reference's path fit (and,
+        with ``alignment``, the heading fit: after an IMU gap was bridged) starts again from the next fix."""
+        if alignment:
+            self.s.pairs = []
+        self.s.ref_pairs = []
+        self.s.ref_moving = 0
+        self.s.fit = None
 
     def _try_align(self, ekf: ESEKF, t: float) -> Event | None:
         """2D rigid fit (Kabsch) of the dead-reckoned antenna path to the fixes; align when it is
@@ -316,14 +397,11 @@ class HeadingAligner:
         sig_h = float(np.mean([s[0] for _, _, s in pairs]))
         keep = np.ones(len(Q), dtype=bool)
         for _ in range(2):  # fit, drop fixes far off the fitted path, refit
-            qm, pm = Q[keep].mean(axis=0), Pf[keep].mean(axis=0)
-            qc = Q[keep, :2] - qm[:2]
-            pc = Pf[keep, :2] - pm[:2]
-            spread2 = float(np.sum(qc * qc))
-            if spread2 <= 0.0:
+            fit = rigid_fit_2d(Q[keep], Pf[keep], sig_h)
+            if fit is None:
                 return None
-            H = qc.T @ pc
-            delta = math.atan2(H[0, 1] - H[1, 0], H[0, 0] + H[1, 1])
+            qm, pm, delta = fit.q_mean, fit.p_mean, fit.delta
+            spread2 = sig_h**2 / fit.var_delta
             R3 = quat_to_dcm(rotvec_to_quat(np.array([0.0, 0.0, delta])))
             T = pm - R3 @ qm
             res = np.linalg.norm((Q @ R3.T + T - Pf)[:, :2], axis=1)
@@ -341,6 +419,7 @@ class HeadingAligner:
         fit_chi2 = float(np.sum(res[keep] ** 2)) / sig_h**2
         if fit_chi2 > chi2.ppf(cfg.align_fit_prob, 2 * n_keep - 3):
             del pairs[: len(pairs) // 2]
+            self.path_break(alignment=False)  # not a rigid path: the reference's fit starts again too
             return None
         x = ekf.x
         # the fit gives the horizontal translation; the height from the latest fix (the dead-reckoned

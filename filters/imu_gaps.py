@@ -14,11 +14,10 @@ import math
 import numpy as np
 
 from filters.esekf import ESEKF
-from filters.heading import triad
 from filters.history import Event
 from filters.measurements import ImuGeometry, vehicle_dcm
 from filters.small import dcm1
-from filters.state import NominalState
+from filters.state import TILT, NominalState
 from recordings.conventions import dcm_to_quat, quat_to_dcm, rotvec_to_quat
 
 log = logging.getLogger(__name__)
@@ -152,20 +151,23 @@ def yaw_rate_before(C_nb: np.ndarray, axle_b: np.ndarray, t: np.ndarray, w: np.n
 
 def coast(ekf: ESEKF, geom: ImuGeometry, t: float, accel_std: float, att_rate_std: float,
           tilt_std: float, resume: tuple[np.ndarray, np.ndarray] | None = None,
-          yaw_rate: float = 0.0) -> None:
+          yaw_rate: float = 0.0, gap_s: float | None = None) -> None:
     """Bridge an IMU gap up to ``t`` (an epoch inside it) or, with ``resume`` = (f_s, w_s) of the sample
     at ``t``, to that sample.
 
     Wheel IMU: the wheel centre moves at constant speed along a constant turn (``yaw_rate``, the mean
     before the gap: :func:`yaw_rate_before`), the heading turns with it and the IMU position / velocity
     follow from the centre with the lever arm. The wheel angle after a gap is unknown (the wheel turned
-    on by an unknown amount), so at ``resume`` the attitude (wheel angle, tilt) is re-levelled from that
-    sample's specific force at the extrapolated heading (tilt sigma ``tilt_std``): the centripetal and
-    tangential parts of the lever arm are removed and the reference is the specific force the wheel
-    centre feels, gravity plus the vehicle's mean forward acceleration over the gap (from the spin rates
-    at its two ends) and the centripetal acceleration of the turn. Chassis IMU: constant velocity and
-    body rate. The covariance grows with the unknown vehicle acceleration ``accel_std`` / attitude rate
-    ``att_rate_std`` over the gap.
+    on by an unknown amount), so at ``resume`` the speed becomes the resumed spin's, the position gets
+    the constant acceleration between the spins at the gap's two ends over the whole gap (``gap_s`` from
+    the last sample before it: epochs inside it were bridged at constant speed), and the attitude (wheel
+    angle) is re-levelled from that sample's specific force about the axle, whose direction is kept
+    (turned with the heading: :func:`wheel_angle_triad`; its variance about the axle ``tilt_std``): the
+    centripetal and tangential parts of the lever arm are removed and the reference is the specific force
+    the wheel centre feels, gravity plus the vehicle's mean forward acceleration over the gap and the
+    centripetal acceleration of the turn. Chassis IMU: constant velocity and body rate. The covariance
+    grows with the unknown vehicle acceleration ``accel_std`` / attitude rate ``att_rate_std`` over the
+    gap.
     """
     T = t - ekf.t
     x = ekf.x
@@ -186,16 +188,52 @@ def coast(ekf: ESEKF, geom: ImuGeometry, t: float, accel_std: float, att_rate_st
             f_r, w_r = resume
             w2 = w_r - x.b_g
             u0, u1 = geom.radius * float(a_b @ w_b), geom.radius * float(a_b @ w2)
-            a_fwd = (u1 - u0) / T
+            T_gap = max(T, gap_s or 0.0)
+            a_fwd = (u1 - u0) / T_gap
+            x_v = Rz_half @ vehicle_dcm(C, geom)[:, 0]
+            p_c2 = p_c2 + x_v * (0.5 * a_fwd * T_gap**2)
+            v_c2 = v_c2 + Rz @ vehicle_dcm(C, geom)[:, 0] * (u1 - u0)
             f_c = f_r - np.cross(w2, np.cross(w2, l_b)) - np.cross(a_fwd / geom.radius * a_b, l_b)
             C_nv = vehicle_dcm(C2, geom)
             f_n = C_nv @ np.array([a_fwd, r * u1, 0.0]) + np.array([0.0, 0.0, ekf.settings.gravity])
-            C2 = triad(f_c, geom.axle_b, math.atan2(C_nv[1, 0], C_nv[0, 0]), f_n)
+            C2 = wheel_angle_triad(f_c, a_b, C2 @ a_b, f_n)
         x_new = NominalState(p_c2 + C2 @ l_b, v_c2 + C2 @ np.cross(w2, l_b), dcm_to_quat(C2),
                              x.b_a, x.b_g)
+    P_tilt = ekf.P[TILT, TILT].copy()
+    if gap_s is not None and T > 0.0 and gap_s > T:  # a later part of a gap bridged in parts
+        # the unknown rate is held over the whole gap: its attitude variance grows as (rate T_gap)^2, so a
+        # part adds the difference of the squares (the parts sum to the whole gap's)
+        att_rate_std *= math.sqrt(gap_s**2 - (gap_s - T) ** 2) / T
     ekf.coast(t, accel_std, att_rate_std, x_new)
     if resume is not None:
         ekf.resume(resume[0], resume[1], tilt_std if geom.role == "wheel" else None)
+        if geom.role == "wheel":  # re-levelled about the axle only: its tilt keeps its variance from before
+            a_n = dcm1(ekf.x.q_nb) @ geom.axle_b
+            h = a_n[:2] / max(float(np.linalg.norm(a_n[:2])), 1e-9)
+            P = ekf.kf.P.copy()
+            P[TILT, TILT] = P_tilt + tilt_std**2 * np.outer(h, h)
+            ekf.kf.P = P
+            ekf.check(where="IMU gap", t=ekf.t)
+
+
+def wheel_angle_triad(f_b: np.ndarray, axle_b: np.ndarray, axle_n: np.ndarray,
+                      f_n: np.ndarray) -> np.ndarray:
+    """C_nb with the axle ``axle_b`` matched exactly to ``axle_n`` and the specific force ``f_b`` to
+    ``f_n`` as well as it can be: only the wheel angle about the axle comes from the accelerometer.
+
+    After a gap the wheel angle is unknown, but the axle's direction (its tilt: camber and road bank)
+    is not: it turned only with the heading. A spinning wheel IMU's huge spin leaks into the vehicle's
+    yaw rate by the axle's tilt error (1 deg at 20 rad/s is 0.35 rad/s), so the tilt must not be taken
+    from one noisy accelerometer sample, as a gravity-first TRIAD would."""
+    a_b = axle_b / np.linalg.norm(axle_b)
+    a_n = axle_n / np.linalg.norm(axle_n)
+    t_b = np.cross(a_b, f_b)
+    t_b /= np.linalg.norm(t_b)
+    t_n = np.cross(a_n, f_n)
+    t_n /= np.linalg.norm(t_n)
+    Mb = np.column_stack([a_b, t_b, np.cross(a_b, t_b)])
+    Mn = np.column_stack([a_n, t_n, np.cross(a_n, t_n)])
+    return Mn @ Mb.T
 
 
 def gap_event(imu_id: str, t_a: float, t_g: float, wheel: bool) -> Event:

@@ -463,7 +463,10 @@ class Tracker:
             k0 = int(np.searchsorted(imu.t, imu.t[last] - cfg.gap_yaw_rate_window_s))
             yaw_rate = yaw_rate_before(dcm1(ekf.x.q_nb), self.geom.axle_b, imu.t[k0:last + 1],
                                        imu.w[k0:last + 1], ekf.x.b_g)
-        coast(ekf, self.geom, t, cfg.gap_accel_std, cfg.gap_att_rate_std, cfg.gap_tilt_std, r, yaw_rate)
+        coast(ekf, self.geom, t, cfg.gap_accel_std, cfg.gap_att_rate_std, cfg.gap_tilt_std, r, yaw_rate,
+              float(t - imu.t[last]))
+        if self.heading.aligning:
+            self.heading.path_break()
 
     def _predict_to(self, t: float) -> None:
         ekf, imu, s = self.ekf, self.imu, self._s
@@ -641,13 +644,14 @@ class Tracker:
         if h.n and h.last_t >= t:
             return
         ref = None
-        if self.heading.aligning:  # the GNSS-only position changes at fixes: recorded at them and ticks
-            ref = self.heading.gnss_reference()
+        if self.heading.aligning:  # a held GNSS-only position changes at fixes: recorded at them and ticks
+            ref = self.heading.gnss_reference(self.ekf.x, t - self.ekf.t)
             t_fix = self.heading.s.t_last_fix
-            if ref is None or (h.n and t_fix is not None and t_fix <= h.last_t
+            if ref is None or (not ref[2] and h.n and t_fix is not None and t_fix <= h.last_t
                                and t - h.last_t < 1.0 / self.cfg.history_rate_hz - 1e-9):
                 return
-        record_epoch(h, t, self.ekf.x, self.ekf.P, t - self.ekf.t, self.geom, ref)
+        record_epoch(h, t, self.ekf.x, self.ekf.P, t - self.ekf.t, self.geom,
+                     None if ref is None else ref[:2])
         if self.smoother_store is not None:
             self.smoother_store.mark(self.ekf.x, self.ekf.P, t - self.ekf.t)
 

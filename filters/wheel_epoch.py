@@ -21,6 +21,7 @@ from filters.history import Event
 from filters.kernels import wheel_epoch
 from filters.measurements import ImuGeometry, OtherWheel
 from filters.odometry import default_pair, rest_spin_speed
+from filters.wheel_scale import ensure_scale, extend_rows
 from recordings.model import Recording
 
 _EMPTY = np.zeros(0)
@@ -165,6 +166,10 @@ def stacked_update(ekf: ESEKF, cfg: TrackerConfig, geom: ImuGeometry, o: OtherSt
         n_fix = z.size - sum(ok_l)
         kinds = kinds[:n_fix] + tuple(k for k, on in zip(kinds[n_fix:], ok_l, strict=True) if on)
         gate = np.concatenate([gate[:n_fix], gate[n_fix:][ok]])
+    if finite and speed and cfg.wheel_scale_std > 0.0:  # the common rolling-radius scale: filters.wheel_scale
+        col = ensure_scale(ekf, cfg.wheel_scale_std, cfg.wheel_scale_time_s, 1.0 / cfg.wheel_rate_hz)
+        rows = np.array([k.startswith("wheel_speed") for k in kinds], dtype=bool)
+        y, H, S, keep = extend_rows(ekf, col, rows, z, y, H, R, S, gate)
     if finite:
         ekf.apply_rows(y, H, R, keep, "wheel epoch", t)
         drain()

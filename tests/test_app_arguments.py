@@ -61,3 +61,16 @@ def test_wminet_anchor_arguments_reach_every_run_config():
     assert [(s.config.wminet_anchor, s.config.wminet_reanchor_s) for s in specs] == [("filter", 7.5)] * 2
     with pytest.raises(SystemExit):
         p.parse_args(["--wminet-anchor", "chain"])
+
+
+@pytest.mark.parametrize(("argv", "fitted"), [(["--loto"], True), (["--loto", "--no-fit-noise"], False),
+                                              (["--loto", "--fit-noise"], True), ([], False),
+                                              (["--fit-noise"], True)])
+def test_leave_one_trial_out_fits_the_noise_unless_told_not_to(argv, fitted):
+    """--loto fits the noise per fold on its training trials by default; --no-fit-noise is the declared
+    profile (the comparison)."""
+    from app.commands.evaluate import add_parser, fit_noise_on
+
+    sub = argparse.ArgumentParser().add_subparsers()
+    p = add_parser(sub, "evaluate", "")
+    assert fit_noise_on(p.parse_args(argv)) is fitted

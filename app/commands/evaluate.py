@@ -50,6 +50,13 @@ log = logging.getLogger("wekf.evaluate")
 SUITES = ("sim", "wid", "wid-loto", "recordings")  # result file stems, in the order of the index
 
 
+def fit_noise_on(args: argparse.Namespace) -> bool:
+    """``--fit-noise`` as given, else on exactly for ``--loto`` (fitting on the training folds is that
+    protocol's point; the declared profile is its comparison, ``--no-fit-noise``)."""
+    v = getattr(args, "fit_noise", None)
+    return bool(getattr(args, "loto", False)) if v is None else bool(v)
+
+
 def _floats(s: str) -> tuple[float, ...]:
     try:
         return tuple(float(x) for x in s.split(",") if x.strip())
@@ -108,9 +115,12 @@ def add_parser(sub: Any, name: str, help: str) -> argparse.ArgumentParser:
     p.add_argument("--loto", action="store_true",
                    help="with --wid-dir: leave-one-trial-out over the --train and --test trials (each tested "
                         "with networks and tuning fitted on the others only)")
-    p.add_argument("--fit-noise", action="store_true",
-                   help="with --loto: fit the noise (filters.tuning.fit_noise) per fold on its training "
-                        "trials only")
+    p.add_argument("--fit-noise", action=argparse.BooleanOptionalAction, default=None,
+                   help="with --loto (the default there; --no-fit-noise: the declared noise profile): fit "
+                        "the noise (filters.tuning.fit_noise) per fold on its training trials only. "
+                        "Leave-one-trial-out is the protocol of tuning on the training trials; the declared "
+                        "profile is a datasheet guess for the wheel and NHC sigmas, so it is the "
+                        "comparison, not the default")
     p.add_argument("--wid-apart", type=_names, default=("06",),
                    help="WID trials reported beside the mean, not in it (06: poor RTK truth)")
     p.add_argument("--imus", type=_names, default=None,
@@ -166,7 +176,7 @@ def _eval_config(args: argparse.Namespace, gnss: Any, **over: Any) -> Any:
         outage_lengths=args.outages,
         outage_positions=args.outage_positions,
         tracker_options={"heading": args.heading},
-        fit_noise=bool(getattr(args, "fit_noise", False)),
+        fit_noise=fit_noise_on(args),
     )
     kw.update(over)
     try:
@@ -353,7 +363,7 @@ def run_wid(args: argparse.Namespace, command: str) -> Any:
                       [f"Per fold: the R factor is chosen on the validation trial with a network trained on "
                        f"the other two training trials, the tested network is trained on all three; {nets}. "
                        + ("Noise fitted per fold on its training trials (filters.tuning.fit_noise)."
-                          if args.fit_noise else "Declared noise profile (no --fit-noise).")])
+                          if fit_noise_on(args) else "Declared noise profile (--no-fit-noise).")])
         stem = "wid-loto"
         extra = {"command": command, "folds": [asdict(p.fold) for p in parts[:: len(imus)] if p.fold]}
     else:

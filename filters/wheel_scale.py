@@ -1,0 +1,64 @@
+"""The wheels' common rolling-radius scale as an augmented state of the wheel-speed updates.
+
+Why: a wheel's speed is its spin times an effective rolling radius that is known only to a fraction of a
+per cent (tyre pressure, load, wear, temperature; the WID car's radii are fitted per trial to 0.2-0.5 %).
+That error is a *constant* speed scale, the same sign on every epoch: as white noise in R it is averaged
+away (the filter then trusts the distance it integrates to millimetres and drifts along track by the
+scale times the distance), and an R large enough to cover it switches the wheel speed off. So the common
+part is estimated, as the odometry filter does: a random constant ``eps`` (prior sigma
+``wheel_scale_std``, a slow random walk that reaches that sigma again in ``wheel_scale_time_s``) with
+
+``true speed = (1 + eps) * measured speed``  for the mechanized wheel and every other wheel.
+
+Every speed row ``z ~ u(x) + noise`` of a wheel epoch becomes ``z (1 + eps) ~ u(x)``, i.e. ``h' = h - eps
+z`` and, in the filter's error convention (estimate - truth, as every augmented parameter), the column
+``+z``. GNSS makes ``eps`` observable as soon as the vehicle has driven a few tens of metres. The wheels'
+radius errors relative to each other stay in R (``wheel_radius_rel_std``) and in the odometry heading
+increment's own bias state (:mod:`filters.odometry`).
+
+The rows come from the compiled wheel epoch (:func:`filters.kernels.wheel_epoch`), which knows nothing of
+``eps``: :func:`extend_rows` adds the term, the column and the change of ``S`` (and re-gates the rows)
+afterwards, O(m) per row.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from filters.esekf import ESEKF
+from filters.state import N_ERR
+
+SCALE_KEY = "wheel_scale"  # the augmented parameter eps (dimensionless)
+
+
+def ensure_scale(ekf: ESEKF, std: float, time_s: float, dt: float) -> int:
+    """The column of ``eps`` in the filter state, added with its prior when missing (e.g. after a reset,
+    which drops every augmented state), its random walk over ``dt`` added."""
+    try:
+        col, _ = ekf.clone_index(SCALE_KEY)
+    except KeyError:
+        ekf.add_parameter(SCALE_KEY, 0.0, std * std)
+        col, _ = ekf.clone_index(SCALE_KEY)
+        return col
+    ekf.inflate(col, std * std * dt / time_s)
+    return col
+
+
+def extend_rows(ekf: ESEKF, col: int, speed_rows: np.ndarray, z: np.ndarray, y: np.ndarray, H: np.ndarray,
+                R: np.ndarray, S: np.ndarray, gate: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The rows of a wheel epoch with the scale ``eps`` (column ``col``): ``speed_rows`` (m,) bool marks
+    the speed rows (not the NHC ones). Returns the innovation, the full-width ``H`` (m, dim), ``S`` and the
+    per-row gate result (``y_i^2 <= gate_i S_ii``) of the extended model. ``R`` is unchanged."""
+    P = ekf.kf.P
+    eps = float(ekf.clones[[c.key for c in ekf.clones].index(SCALE_KEY)].value[0])
+    m, d = H.shape[0], ekf.dim
+    g = np.where(speed_rows, z, 0.0)  # the column of eps
+    y2 = y + eps * g
+    Hf = np.zeros((m, d))
+    Hf[:, :N_ERR] = H
+    Hf[:, col] = g
+    c = H @ P[:N_ERR, col]  # H P_x,eps
+    S2 = S + np.outer(g, c) + np.outer(c, g) + P[col, col] * np.outer(g, g)
+    keep = y2 * y2 <= gate * np.diag(S2)
+    return y2, Hf, S2, keep
