@@ -180,3 +180,30 @@ def test_non_rigid_path_is_refused() -> None:
 
     assert aligned(0.0)
     assert not aligned(math.radians(20.0))
+
+
+def test_path_fit_maps_the_dead_reckoned_path_and_its_variance_falls_with_the_fixes() -> None:
+    """heading.rigid_fit_2d / PathFit (the reference while aligning): a dead-reckoned path rotated by an
+    unknown heading is mapped onto the fixes; the mapped end point's error and claimed sigma shrink with n
+    (~2 sigma / sqrt(n)) below a single fix's sigma."""
+    from filters.heading import rigid_fit_2d
+
+    rng = np.random.default_rng(0)
+    delta, T, sig = 1.1, np.array([30.0, -12.0, 0.0]), 1.5
+    c, s = math.cos(delta), math.sin(delta)
+    errs, claimed = [], []
+    for n in (10, 160):
+        err2 = []
+        for _ in range(200):
+            q = np.column_stack([np.linspace(0.0, 0.4 * n, n), np.zeros(n), np.zeros(n)])  # 2 m/s at 5 Hz
+            p = q @ np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]]) + T
+            fit = rigid_fit_2d(q, p + rng.normal(scale=sig, size=(n, 3)) * [1.0, 1.0, 0.0], sig)
+            assert fit is not None
+            pm, Pm = fit.map(q[-1])
+            err2.append(np.sum((pm[:2] - p[-1, :2]) ** 2))
+        errs.append(math.sqrt(np.mean(err2) / 2.0))
+        claimed.append(math.sqrt(np.trace(Pm) / 2.0))
+    assert errs[0] < sig and errs[1] < 0.3 * errs[0] + 0.05
+    for e, cl in zip(errs, claimed, strict=True):
+        assert 0.7 < e / cl < 1.3  # honest sigma
+    assert rigid_fit_2d(np.zeros((3, 3)), np.ones((3, 3)), sig) is None  # no spread: no rotation
