@@ -25,6 +25,7 @@ from .eval_tables import (
     _mean,
     _write_triplet,
     markdown_tables,
+    regnss,
     results_csv,
     results_json,
     summary,
@@ -84,6 +85,9 @@ def fold_only(trials: Mapping[str, Recording], names: Sequence[str], fold: Fold)
     return [trials[n] for n in names]
 
 
+FIT_SEED = 1_000_003  # GNSS-noise seed of the training recordings the noise is fitted on (no test seed)
+
+
 def fold_tracker_options(train: Sequence[Recording], imu_id: str, cfg: EvalConfig) -> dict[str, Any]:
     """The Tracker options of a fold: ``cfg.tracker_options`` plus, with ``cfg.fit_noise``, the noise
     fitted on the fold's training recordings only (:func:`filters.tuning.fit_noise` on the EKF + NHC +
@@ -94,7 +98,11 @@ def fold_tracker_options(train: Sequence[Recording], imu_id: str, cfg: EvalConfi
         return options
     from filters.tuning import fit_noise
 
-    fit = fit_noise(list(train), PRESETS["ekf-nhc"].tracker_config(imu_id, **options)).config
+    # the fit sees the GNSS the tested filter will see (cfg.gnss, a seed no test run uses), not the
+    # recordings' own fixes (RTK on the WID car): the NIS and whiteness it fits on depend on the fixes' noise
+    seen = [r if getattr(r, "truth", None) is None or getattr(r, "origin", None) is None
+            else regnss(r, cfg.gnss, FIT_SEED) for r in train]
+    fit = fit_noise(seen, PRESETS["ekf-nhc"].tracker_config(imu_id, **options)).config
     log.info("noise fitted on %s (%s): wheel_speed_std %s, nhc_std %s", [r.name for r in train], imu_id,
              fit.wheel_speed_std, fit.nhc_std)
     return {**options, "noise": fit.noise, "wheel_speed_std": fit.wheel_speed_std, "nhc_std": fit.nhc_std}
