@@ -101,8 +101,15 @@ def test_export_from_rrd(tmp_path: Path, exported: tuple[Path, float]) -> None:
     assert main(["replay", "--runs", "ekf", "--rrd", str(rrd)]) == 0
     assert main(["export", str(rrd), "--out", str(tmp_path / "x")]) == 0
     est, ref = _tum(tmp_path / "x" / "ekf.tum"), _tum(exported[0] / "ekf.tum")
-    assert est.shape[0] == ref.shape[0]  # the .rrd holds every epoch of this run (5 Hz < 20 Hz markers)
-    np.testing.assert_allclose(est[:, 1:3], ref[:, 1:3], atol=1e-3)  # float32 in the .rrd
+    # the .rrd's position markers are the run's epochs decimated to at most 20 Hz (the aligning span
+    # records an epoch per wheel-speed update, faster than that): each is one of the API's epochs, with
+    # its position, and no two are more than a GNSS period (0.2 s) apart
+    k = np.searchsorted(ref[:, 0], est[:, 0])
+    k = np.clip(k, 0, ref.shape[0] - 1)
+    np.testing.assert_allclose(est[:, 0], ref[k, 0], atol=1e-6)
+    assert est.shape[0] >= 0.8 * ref.shape[0]
+    assert np.diff(est[:, 0]).max() <= 0.2 + 1e-6
+    np.testing.assert_allclose(est[:, 1:3], ref[k, 1:3], atol=1e-3)  # float32 in the .rrd
     assert (est[:, 3] == 0).all()  # horizontal only
     # truth only at the 1 s track-piece ends: evo pairs one epoch in five, so its number is the PRMSE of
     # that sample, near the PRMSE, not equal (the GNSS-only epochs before the heading alignment scatter
