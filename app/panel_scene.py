@@ -125,7 +125,7 @@ class LiveScene:
     def draw_smoothed(self, generation: int, run: str, p_n: np.ndarray) -> bool:
         """Draw a run's smoothed track (engine generation ``generation``; dropped when the scene has
         moved on to another). Call under the panel's refresh lock. Returns whether it was drawn."""
-        from .smooth_log import smoothed_color
+        from .rerun_paths import smoothed_color
 
         if generation != self.engine.status.generation or len(p_n) < 2:
             return False

@@ -73,6 +73,27 @@ def run_color(index: int) -> tuple[int, int, int]:
     return RUN_PALETTE[index % len(RUN_PALETTE)]
 
 
+def smoothed_track(run: str) -> str:
+    return f"world/runs/{run}/smoothed"
+
+
+def smoothed_cov(run: str) -> str:
+    return f"world/runs/{run}/smoothed/cov"
+
+
+def map_smoothed(run: str) -> str:
+    return f"map/runs/{run}/smoothed"
+
+
+def smoothed_error(run: str) -> str:
+    return f"errors/{run}/smoothed"
+
+
+def smoothed_color(index: int) -> tuple[int, int, int]:
+    """The run's colour, lightened (the smoothed track sits on top of the filtered one)."""
+    return tuple(int(0.55 * c + 0.45 * 255) for c in run_color(index))  # type: ignore[return-value]
+
+
 # --- pure helpers ----------------------------------------------------------------------------------
 
 

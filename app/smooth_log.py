@@ -19,30 +19,20 @@ from typing import Any
 import numpy as np
 
 from app.rerun_log import LayoutConfig, _list_array, _list_types
-from app.rerun_paths import decimate_times, ellipse_points, flat, piece_indices, run_color, segment_bounds
+from app.rerun_paths import (
+    decimate_times,
+    ellipse_points,
+    flat,
+    map_smoothed,
+    piece_indices,
+    segment_bounds,
+    smoothed_color,
+    smoothed_cov,
+    smoothed_error,
+    smoothed_track,
+)
 from recordings.conventions import enu_to_geodetic
 from recordings.model import Recording
-
-
-def smoothed_track(run: str) -> str:
-    return f"world/runs/{run}/smoothed"
-
-
-def smoothed_cov(run: str) -> str:
-    return f"world/runs/{run}/smoothed/cov"
-
-
-def map_smoothed(run: str) -> str:
-    return f"map/runs/{run}/smoothed"
-
-
-def smoothed_error(run: str) -> str:
-    return f"errors/{run}/smoothed"
-
-
-def smoothed_color(index: int) -> tuple[int, int, int]:
-    """The run's colour, lightened (the smoothed track sits on top of the filtered one)."""
-    return tuple(int(0.55 * c + 0.45 * 255) for c in run_color(index))  # type: ignore[return-value]
 
 
 def horizontal_error(recording: Recording, t: np.ndarray, p_n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
