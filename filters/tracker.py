@@ -54,6 +54,7 @@ from filters.smoother import smooth_history
 from filters.smoother_store import SmootherStore, StoreSnapshot
 from filters.state import NominalState
 from filters.wheel_epoch import OtherStreams, odometry_pair, other_streams, other_wheels, stacked_update
+from filters.wheel_scale import skid_steers
 from recordings.conventions import EARTH_RATE
 from recordings.model import Recording
 
@@ -107,6 +108,8 @@ class Tracker:
                  wminet: DisplacementFixes | None = None, *, imu_period_s: float | None = None) -> None:
         self.recording = recording
         cfg = self.cfg = config or TrackerConfig()
+        if cfg.wheel_scale_std > 0.0 and skid_steers(recording.platform):  # filters.wheel_scale
+            cfg = self.cfg = replace(cfg, wheel_scale_std=0.0)
         if cfg.imu_id not in recording.imus:
             raise ValueError(f"recording {recording.name!r} has no IMU stream {cfg.imu_id!r} "
                              f"(has {sorted(recording.imus)})")

@@ -27,8 +27,21 @@ import numpy as np
 
 from filters.esekf import ESEKF
 from filters.state import N_ERR
+from recordings.model import Platform
 
 SCALE_KEY = "wheel_scale"  # the augmented parameter eps (dimensionless)
+
+
+def skid_steers(platform: Platform) -> bool:
+    """Whether ``platform`` turns by skidding: no steered wheel and wheels on two or more axles (a
+    skid-steer robot). Its wheels slip sideways and along track in every turn (the ICR of each side lies
+    outside the wheels), so spin x radius is not a rolling speed there; a common constant scale would
+    absorb the turn slip and be confidently wrong on the straights, so the scale state is for rolling
+    platforms only (a car, a differential drive)."""
+    if any(w.steered for w in platform.wheels):
+        return False
+    axles = {round(float(w.center_v[0]), 2) for w in platform.wheels}
+    return len(axles) >= 2
 
 
 def ensure_scale(ekf: ESEKF, std: float, time_s: float, dt: float) -> int:

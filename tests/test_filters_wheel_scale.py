@@ -76,3 +76,19 @@ def test_extended_rows_match_finite_differences() -> None:
     assert np.allclose(Hf[:, col], z * rows) and np.allclose(Hf[:, :N_ERR], H)
     assert np.allclose(S2, Hf @ ekf.kf.P @ Hf.T + np.diag(R))
     assert keep.all()
+
+
+def test_scale_state_only_on_rolling_platforms() -> None:
+    """A skid-steer robot (no steered wheel, two fixed axles) gets no scale state: its turn slip is not a
+    rolling radius; the car (steered fronts) and a one-axle differential drive keep it."""
+    from filters.tracker import Tracker, TrackerConfig
+    from filters.wheel_scale import skid_steers
+    from recordings.platforms import rosbot_xl
+
+    robot, car = rosbot_xl(), wid_car()
+    assert skid_steers(robot) and not skid_steers(car)
+    rear_only = replace(robot, wheels=tuple(w for w in robot.wheels if w.position in ("RL", "RR")))
+    assert not skid_steers(rear_only)
+    rec = simulate(SimConfig(duration=20.0, seed=1, imu_ids=("RL",)))
+    assert skid_steers(rec.platform)
+    assert Tracker(rec, TrackerConfig(imu_id="RL", wheel_scale_std=0.01)).cfg.wheel_scale_std == 0.0
