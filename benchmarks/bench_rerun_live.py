@@ -73,6 +73,18 @@ def viewer_holds(page: Any, recording_id: str) -> tuple[float | None, float | No
     return None
 
 
+def wait_caught_up(page: Any, engine: Any, timeout_s: float) -> float:
+    """Wait (at most ``timeout_s``) until the viewer in ``page`` holds the engine's data up to its current
+    time; the seconds waited."""
+    t0 = time.time()
+    while time.time() < t0 + timeout_s:
+        held = viewer_holds(page, engine.rr_stream.get_recording_id())
+        if held is not None and held[1] is not None and held[1] >= engine.status.t - 1e-6:
+            break
+        page.wait_for_timeout(1000)
+    return time.time() - t0
+
+
 def pct(v: list[float], q: float) -> float:
     s = sorted(v)
     return s[min(len(s) - 1, round(q * (len(s) - 1)))] if s else float("nan")
@@ -202,16 +214,11 @@ def main() -> int:  # noqa: C901 - one measurement script, top to bottom
             if args.screenshot is not None:  # paused, once the viewer holds everything (at most 90 s)
                 engine.pause()
                 engine.barrier()
-                t_pause = time.time()
-                while time.time() < t_pause + 90.0:
-                    held = viewer_holds(viewer, engine.rr_stream.get_recording_id())
-                    if held is not None and held[1] is not None and held[1] >= engine.status.t - 1e-6:
-                        break
-                    viewer.wait_for_timeout(1000)
+                waited = wait_caught_up(viewer, engine, 90.0)
                 viewer.wait_for_timeout(3000)
                 viewer.screenshot(path=str(args.screenshot))
                 print(f"screenshot {args.screenshot}: paused at t={engine.status.t:.1f} s, viewer caught up "
-                      f"{time.time() - t_pause - 3.0:.1f} s after the pause")
+                      f"{waited:.1f} s after the pause")
             browser.close()
             shed_hist = list(engine.shedder.history) if engine.shedder is not None else []
     finally:

@@ -33,7 +33,7 @@ def main() -> int:
     ap.add_argument("--no-shed", action="store_true", help="ServeConfig(shed=False): every display-rate row")
     ap.add_argument("--load-timeout", type=float, default=240.0)
     args = ap.parse_args()
-    from bench_rerun_live import viewer_holds
+    from bench_rerun_live import viewer_holds, wait_caught_up
     from playwright.sync_api import sync_playwright
 
     from app.engine import EngineConfig
@@ -74,16 +74,10 @@ def main() -> int:
                 state = "after"
             page.wait_for_timeout(250)
         engine.barrier()
-        t_end = time.time()
-        while time.time() < t_end + 120.0:
-            held = viewer_holds(page, engine.rr_stream.get_recording_id())
-            if held is not None and held[1] is not None and held[1] >= engine.status.t - 1e-6:
-                break
-            page.wait_for_timeout(1000)
+        waited = wait_caught_up(page, engine, 120.0)
         page.wait_for_timeout(4000)
         page.screenshot(path=str(args.out))
-        print(f"{args.out}: t={engine.status.t:.1f} s, viewer caught up {time.time() - t_end - 4.0:.1f} s "
-              "after the end")
+        print(f"{args.out}: t={engine.status.t:.1f} s, viewer caught up {waited:.1f} s after the end")
         browser.close()
         hist = list(engine.shedder.history) if engine.shedder is not None else []
         levels = [h[2] for h in hist]
