@@ -103,6 +103,7 @@ class TrackerConfig:
     gap_att_rate_std: float = math.radians(10.0)  # unknown attitude rate while bridging a gap [rad/s]
     gap_tilt_std: float = math.radians(5.0)  # wheel IMU: tilt / wheel-angle sigma after re-levelling [rad]
     gap_yaw_rate_window_s: float = 0.5  # wheel IMU: the turn carried through a gap is the mean over this [s]
+    gap_bridge: bool = True  # wheel speed on: bridge a gap with the other IMUs (filters.gap_bridge)
     store_smoother: bool = False  # record what the RTS smoother needs per epoch (filters.smoother_store)
 
     def __post_init__(self) -> None:

@@ -43,6 +43,7 @@ from filters.config import (
 )
 from filters.displacements import DisplacementFixes, DisplacementWindows, WindowsSnapshot
 from filters.esekf import ESEKF, EsekfSnapshot, UpdateRecord, chi2_gate, pack_updates, unpack_updates
+from filters.gap_bridge import GapBridge, drop_bridge, is_open
 from filters.heading import HeadingAligner, HeadingSnapshot, initial_state, truth_yaw_track, wheel_geometries
 from filters.history import HIST_FIELDS, Event, History, HistoryBuffer, record_epoch
 from filters.imu_gaps import ImuSamples, coast, gap_event, yaw_rate_before
@@ -128,6 +129,7 @@ class Tracker:
         self._oth: OtherStreams | None = None  # their speed tables, built at the first wheel epoch
         self._odo_pair = odometry_pair(recording, cfg, self.geom)
         self._odo: OdometryYaw | None = None  # its tables, built at its first epoch
+        self._bridge: GapBridge | None = None  # the other streams over an IMU gap, built at the first gap
         self._odo_every = round(cfg.odometry_yaw_interval_s * cfg.wheel_rate_hz)  # wheel epochs per interval
         self._nhc_vars = np.array([s**2 for s in cfg.nhc_std[: 2 if cfg.nhc_vertical else 1]])
         self._gate1 = chi2_gate(cfg.gate_prob, 1) if cfg.gate_prob is not None else math.inf
@@ -176,6 +178,7 @@ class Tracker:
         state["recording"] = None
         state["_oth"] = None  # the other wheels' speed tables: rebuilt from the recording when needed
         state["_odo"] = None  # the same for the odometry heading increment
+        state["_bridge"] = None  # and for the IMU gap bridge
         state["_ev_lists"] = None  # rebuilt from the schedule arrays
         if not self.pushed:
             state["imu"] = None
@@ -461,13 +464,23 @@ class Tracker:
         ekf, cfg, imu = self.ekf, self.cfg, self.imu
         assert ekf is not None
         r = None if resume is None else (imu.f[resume], imu.w[resume])
-        yaw_rate = 0.0
-        if self.geom.role == "wheel":
+        br = None  # the other streams' bridge (filters.gap_bridge), with wheel speed on
+        if cfg.gap_bridge and self._s.switches["wheel_speed"]:
+            br = self._bridge = self._bridge or GapBridge(self.recording, cfg, self.geom, float(imu.t[0]))
+            if not (br.open(ekf) if ekf.t <= imu.t[last] else is_open(ekf)):
+                br = None
+        yaw_rate = None if br is None else br.mean_yaw_rate(ekf.t, t)
+        if yaw_rate is None and self.geom.role == "wheel":
             k0 = int(np.searchsorted(imu.t, imu.t[last] - cfg.gap_yaw_rate_window_s))
             yaw_rate = yaw_rate_before(dcm1(ekf.x.q_nb), self.geom.axle_b, imu.t[k0:last + 1],
                                        imu.w[k0:last + 1], ekf.x.b_g)
-        coast(ekf, self.geom, t, cfg.gap_accel_std, cfg.gap_att_rate_std, cfg.gap_tilt_std, r, yaw_rate,
-              float(t - imu.t[last]))
+        coast(ekf, self.geom, t, cfg.gap_accel_std, cfg.gap_att_rate_std, cfg.gap_tilt_std, r,
+              yaw_rate or 0.0, float(t - imu.t[last]))
+        m = None if br is None or resume is None else br.close(ekf)
+        if m is not None:
+            self._update(t, m)
+        if resume is not None:
+            drop_bridge(ekf)
         if self.heading.aligning:
             self.heading.path_break()
 
@@ -528,7 +541,7 @@ class Tracker:
                         self.events.append(ev)
                 else:
                     self._update(t, self._gnss_measurement(t, i))
-        elif kind == _K_WHEEL:
+        elif kind == _K_WHEEL and not is_open(ekf):  # a bridged IMU gap: the bridge has the wheels
             if sw["wheel_speed"] or sw["nhc"]:
                 self._wheel_epoch(t, sw["wheel_speed"] or aligning, sw["nhc"] or aligning)
                 odo = sw["wheel_speed"] and self._odo_pair is not None and not aligning

@@ -261,11 +261,10 @@ def test_gap_while_driving_over_20_seeds(seed_runs: list[dict]) -> None:
 
 @pytest.mark.wid
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=(
-    "open defect (issue 13): the 1.6 s gap costs more than 10 % PRMSE on some seeds (seed 9: 0.552 m vs "
-    "0.473 m intact); the heading after the gap is off by up to 10 deg. The intact run's better alignment "
-    "span made the ratio stricter; bridging the gap with the other rear wheel's distance is the fix"))
 def test_gap_costs_under_10_percent_on_every_seed(seed_runs: list[dict]) -> None:
-    """The issue's own criterion: PRMSE within 10 % of the intact recording in 20 of 20 seeds."""
+    """The issue's own criterion: PRMSE within 10 % of the intact recording in 20 of 20 seeds. The gap is
+    bridged with the other IMUs that keep reporting (filters.gap_bridge: RR and RL's off-axis DOT for the
+    distance, the body DOT's gyro for the heading change); plain coasting cost up to 17 % (seed 9: 0.552 m
+    vs 0.473 m intact, the heading after the gap off by up to 10 deg)."""
     for row in seed_runs:
         assert row["gap"]["prmse"] <= 1.1 * row["intact"]["prmse"], row
