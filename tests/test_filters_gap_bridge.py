@@ -11,11 +11,13 @@ from __future__ import annotations
 
 import copy
 import math
+import pickle
 from dataclasses import replace
 
 import numpy as np
 import pytest
 
+from filters import gap_bridge
 from filters.gap_bridge import CLONE_KEY, GapBridge, is_open, odometry_covariance, odometry_path
 from filters.tracker import Tracker, TrackerConfig
 from recordings.conventions import wrap_angle
@@ -98,8 +100,8 @@ def test_odometry_path_and_covariance_against_the_simulator() -> None:
         rec = _cut(_car(seed))
         br = GapBridge(rec, cfg, Tracker(rec, cfg).geom, float(rec.imus["RL"].t[0]))
         assert [s.imu_id for s, _ in br.wheels] == ["RR"] and [g.imu_id for g in br.gyros] == ["chassis"]
-        wheels, gyro = br.sources(*GAP)
-        assert wheels and gyro is not None
+        wheels, gyro, turn, _ = br.sources(*GAP)
+        assert wheels and gyro is not None and turn
         t = np.linspace(GAP[0], GAP[1], 193)
         v, w, y_ref = br.rates(t, wheels, gyro)
         path = odometry_path(t, v, w)
@@ -116,33 +118,103 @@ def test_odometry_path_and_covariance_against_the_simulator() -> None:
 
 def test_without_a_reporting_source_the_gap_is_coasted_as_before() -> None:
     """Only the mechanized IMU (no other stream): no bridge, the same numbers as with the bridge off; a
-    source that stops during the gap gives no bridge either (its clone dropped)."""
+    source that stops during the gap gives no bridge either (its clone dropped), and neither does a gap
+    in which every stream is silent."""
     rec = _cut(_car(1, ("RL",)))
     a, b = Tracker(rec, _cfg(True)).run(), Tracker(rec, _cfg(False)).run()
     np.testing.assert_array_equal(a.history.p_n, b.history.p_n)
     assert not [u for u in a.updates if u.kind == "gap_bridge"]
     rec2 = _car(1)
-    g = rec2.imus["chassis"]  # the body gyro stops 0.5 s into the gap; one rear wheel alone has no yaw rate
-    t = np.asarray(g.t)
-    keep = (t < GAP[0] + 0.5) | (t >= GAP[1])
     imus = dict(_cut(rec2).imus)
-    imus["chassis"] = ImuStream("chassis", t[keep], np.asarray(g.f_s)[keep], np.asarray(g.w_s)[keep])
-    trk = Tracker(replace(rec2, imus=imus), _cfg(True)).run()
+    for k in ("RR", "chassis"):  # both stop 0.5 s into the gap
+        g = rec2.imus[k]
+        t = np.asarray(g.t)
+        keep = (t < GAP[0] + 0.5) | (t >= GAP[1])
+        imus[k] = ImuStream(k, t[keep], np.asarray(g.f_s)[keep], np.asarray(g.w_s)[keep])
+    trk = Tracker(replace(rec2, imus=imus), _cfg(True))
+    trk.advance_to(GAP[0] + 0.2)
+    assert is_open(trk.ekf)  # the bridge opened: its sources reported when the gap began
+    trk.run()
     assert not [u for u in trk.updates if u.kind == "gap_bridge"]
     assert all(c.key != CLONE_KEY for c in trk.ekf.clones)
+    imus = {k: _cut(rec2, k).imus[k] for k in rec2.imus}  # every stream silent over the gap
+    trk = Tracker(replace(rec2, imus=imus), _cfg(True)).run()
+    assert not [u for u in trk.updates if u.kind == "gap_bridge"]
 
 
-def test_measurement_jacobian_matches_finite_differences() -> None:
-    rec = _cut(_car(2))
+@pytest.mark.slow
+def test_one_other_wheel_gives_the_turn_with_its_own_gyro() -> None:
+    """RR alone (no body IMU, no second wheel): its gyro, the spin removed and its up direction fitted from
+    its accelerometer, gives the yaw rate; within 3 sigma and far better than coasting."""
+    yb, yc = [], []
+    for seed in range(4):
+        rec = _cut(_car(seed, ("RL", "RR")))
+        b, c = _after_gap(rec, True), _after_gap(rec, False)
+        assert abs(b["yaw"]) <= 3.0 * b["yaw_sig"] and b["d2"] <= 11.83, b
+        ups = [u for u in b["trk"].updates if u.kind == "gap_bridge"]
+        assert len(ups) == 1 and ups[0].accepted and ups[0].dof == 3
+        yb.append(b["yaw"])
+        yc.append(c["yaw"])
+    assert np.sqrt(np.mean(np.square(yb))) < 0.1 * np.sqrt(np.mean(np.square(yc))), (yb, yc)
+
+
+def test_wheel_gyro_yaw_rate_against_the_simulator() -> None:
+    """RR's yaw increment over the gap (and 1 s before it) against the truth, within 3 sigma of its white
+    noise, rest bias and leak terms; refused when the wheel turns too little."""
+    cfg = _cfg(True)
+    for seed in range(4):
+        rec = _car(seed, ("RL", "RR"))
+        br = GapBridge(rec, cfg, Tracker(rec, cfg).geom, float(rec.imus["RL"].t[0]))
+        t, f_s, w_s, axle = br.raw["RR"]
+        m = (t >= GAP[0] - 1.0) & (t <= GAP[1])
+        omega, var_leak = gap_bridge.wheel_yaw_rate(t[m], f_s[m], w_s[m], axle)
+        tm = t[m]
+        d = float(np.sum(0.5 * (omega[1:] + omega[:-1]) * np.diff(tm)))
+        tr = rec.truth
+        true = float(np.diff(np.interp([tm[0], tm[-1]], tr.t, np.unwrap(tr.yaw)))[0])
+        T = float(tm[-1] - tm[0])
+        n = cfg.noise.gyro_arw**2 * T + (cfg.rest_gyro_bias_std * T) ** 2 + var_leak
+        assert abs(d - true) <= 3.0 * math.sqrt(n), (seed, d, true, math.sqrt(n))
+        k = m & (t <= GAP[0] - 0.9)  # 0.1 s: a third of a revolution at 6 m/s
+        assert gap_bridge.wheel_yaw_rate(t[k], f_s[k], w_s[k], axle) is None
+
+
+@pytest.mark.slow
+def test_one_other_wheel_alone_gives_the_distance(monkeypatch: pytest.MonkeyPatch) -> None:
+    """RR alone and its gyro refused (as at a crawl): a 1-dof distance update; the position after the gap
+    within its covariance and better than coasting (the heading is the coast's)."""
+    monkeypatch.setattr(gap_bridge, "WHEEL_GYRO_MIN_TURNS", 1e9)
+    pb, pc = [], []
+    for seed in range(4):
+        rec = _cut(_car(seed, ("RL", "RR")))
+        b, c = _after_gap(rec, True), _after_gap(rec, False)
+        ups = [u for u in b["trk"].updates if u.kind == "gap_bridge"]
+        assert len(ups) == 1 and ups[0].accepted and ups[0].dof == 1
+        assert b["d2"] <= 11.83, b
+        pb.append(b["pos"])
+        pc.append(c["pos"])
+    assert np.sqrt(np.mean(np.square(pb))) < 0.8 * np.sqrt(np.mean(np.square(pc))), (pb, pc)
+
+
+@pytest.mark.parametrize(("imu_ids", "distance_only"),
+                         [(("RL", "RR", "chassis"), False), (("RL", "RR"), False), (("RL", "RR"), True)])
+def test_measurement_jacobian_matches_finite_differences(imu_ids: tuple[str, ...], distance_only: bool,
+                                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    """The relative pose (body gyro; RR's own gyro) and the distance alone against finite differences of
+    the filter's own injection."""
+    if distance_only:
+        monkeypatch.setattr(gap_bridge, "WHEEL_GYRO_MIN_TURNS", 1e9)  # RR's gyro refused: no yaw rate
+    rec = _cut(_car(2, imu_ids))
     trk = Tracker(rec, _cfg(True))
     trk.advance_to(GAP[0] + 1.0)  # inside the gap: the bridge is open
     ekf = trk.ekf
     assert is_open(ekf)
     br = trk._bridge
     m = br.close(copy.deepcopy(ekf))
-    assert m is not None and m.H.shape == (3, ekf.dim)
+    n = 1 if distance_only else 3
+    assert m is not None and m.H.shape == (n, ekf.dim)
     eps = 1e-6
-    J = np.zeros((3, ekf.dim))
+    J = np.zeros((n, ekf.dim))
     for k in range(ekf.dim):
         hs = []
         for s in (eps, -eps):
@@ -156,9 +228,10 @@ def test_measurement_jacobian_matches_finite_differences() -> None:
 
 
 @pytest.mark.slow
-def test_without_a_gyro_the_wheel_pair_gives_the_turn() -> None:
-    """No body IMU: the yaw rate from RR and RL's off-axis DOT (a left/right pair), within 3 sigma and far
-    better than coasting."""
+def test_without_a_gyro_the_wheel_pair_gives_the_turn(monkeypatch: pytest.MonkeyPatch) -> None:
+    """No body IMU and the wheel gyros refused: the yaw rate from RR and RL's off-axis DOT (a left/right
+    pair), within 3 sigma and far better than coasting."""
+    monkeypatch.setattr(gap_bridge, "WHEEL_GYRO_MIN_TURNS", 1e9)
     yb, yc = [], []
     for seed in range(4):
         rec = _cut(_car(seed, ("RL", "RR", "RL_radial")))
@@ -168,3 +241,21 @@ def test_without_a_gyro_the_wheel_pair_gives_the_turn() -> None:
         yb.append(b["yaw"])
         yc.append(c["yaw"])
     assert np.sqrt(np.mean(np.square(yb))) < 0.2 * np.sqrt(np.mean(np.square(yc))), (yb, yc)
+
+
+def test_snapshot_restore_and_pickle_inside_an_open_bridge() -> None:
+    """The open bridge lives in the filter's clones: a snapshot or a pickled tracker taken inside the gap
+    gives the same run; the RTS smoother runs over it."""
+    rec = _cut(_car(0))
+    a = Tracker(rec, _cfg(True))
+    a.advance_to(GAP[0] + 0.8)
+    assert is_open(a.ekf)
+    snap = a.snapshot()
+    b = pickle.loads(pickle.dumps(a))
+    b.reattach(rec)
+    p = a.run().history.p_n.copy()
+    a.restore(snap)
+    np.testing.assert_array_equal(a.run().history.p_n, p)
+    np.testing.assert_array_equal(b.run().history.p_n, p)
+    s = Tracker(rec, replace(_cfg(True), store_smoother=True)).run()
+    assert np.isfinite(s.smoothed_history().p_n).all()
