@@ -10,7 +10,9 @@ measurement, and nothing is shed.
 
 Why shedding, and what: the viewer ingests messages only a few milliseconds per frame it draws, and a
 software-rendered viewer draws about one frame a second (docs/results/design-timings.md), so its
-backlog grows without bound once the engine sends more messages than it ingests. :func:`shed_level`
+backlog grows without bound once the engine sends more messages than it ingests. A viewer that is
+still loading (page requested, no report yet) ingests nothing while its wasm compiles, and what is sent
+meanwhile waits for it: it counts as behind (:meth:`BacklogMeter.page_requested`). :func:`shed_level`
 decides (with hysteresis) how much to shed from the measured backlog; :func:`live_plan` turns the level
 into sends: fewer, larger batches first, then coarser IMU plots, then no IMU plots and no covariance
 ellipses at all. The ``.rrd`` file sink is never shed (``wekf replay`` writes every row).
@@ -130,9 +132,13 @@ class ShedPolicy:
     """Backlog thresholds [s of wall time]: step up a level above ``up_s[level]``, step down below
     ``down_s[level - 1]`` (hysteresis: a level is not left the moment the backlog shrinks)."""
 
-    up_s: tuple[float, ...] = (2.0, 4.0)  # level 0 -> 1 above 2 s, 1 -> 2 above 4 s
-    down_s: tuple[float, ...] = (1.0, 2.0)  # level 1 -> 0 below 1 s, 2 -> 1 below 2 s
+    up_s: tuple[float, ...] = (2.0, 4.0, 8.0)  # level 0 -> 1 above 2 s, 1 -> 2 above 4 s, 2 -> 3 above 8 s
+    down_s: tuple[float, ...] = (1.0, 2.0, 4.0)  # level 1 -> 0 below 1 s, 2 -> 1 below 2 s, 3 -> 2 below 4 s
     stale_s: float = 5.0  # a viewer report older than this is no measurement
+    # a viewer page requested this long ago that has not reported yet is still loading (its wasm
+    # compiles for tens of seconds on a slow machine, ingesting nothing): it counts as that far behind,
+    # up to this age (a request that never turns into a viewer stops counting then)
+    load_s: float = 180.0
 
     def __post_init__(self) -> None:
         if len(self.up_s) != len(self.down_s) or not self.up_s:
@@ -173,14 +179,18 @@ class LivePlan:
 
 def live_plan(level: int, live_log_s: float) -> LivePlan:
     """Level 0: everything every ``live_log_s``, the error plot at 20 Hz (a display rate; the filter
-    runs at the IMU rate); 1: batches twice as long, IMU plots 4x coarser, errors at 10 Hz; 2 (and
-    above): batches four times as long, no IMU plots, no covariance ellipses, errors at 5 Hz. Tracks,
-    position markers, GNSS and WMINet fixes, NIS and events are always sent."""
+    runs at the IMU rate); 1: batches twice as long, IMU plots 4x coarser, errors at 10 Hz; 2: batches
+    four times as long, no IMU plots, no covariance ellipses, errors at 5 Hz; 3 (and above): as 2 in
+    batches eight times as long. Tracks, position markers, GNSS and WMINet fixes, NIS and events are
+    always sent (events at once, whatever the level). Why longer batches: each send is one message per
+    entity, and a slow viewer's ingest is bounded in messages, not bytes (docs/rerun-layout.md)."""
     if level <= 0:
         return LivePlan(0, live_log_s, 1, True, True, 20.0)
     if level == 1:
         return LivePlan(1, 2.0 * live_log_s, 4, True, True, 10.0)
-    return LivePlan(level, 4.0 * live_log_s, 1, False, False, 5.0)
+    if level == 2:
+        return LivePlan(2, 4.0 * live_log_s, 1, False, False, 5.0)
+    return LivePlan(level, 8.0 * live_log_s, 1, False, False, 5.0)
 
 
 # --- the meter -------------------------------------------------------------------------------------
@@ -204,7 +214,15 @@ class BacklogMeter:
         self._sent: dict[str, tuple[list[float], list[float]]] = {}  # recording id -> (t, wall)
         # viewer id -> recording id -> (t_last, wall of the report)
         self._viewers: dict[str, dict[str, tuple[float, float]]] = {}
+        self._loading: list[float] = []  # wall times of viewer pages requested that have not reported yet
         self.reports = 0
+
+    def page_requested(self) -> None:
+        """A viewer page was handed out: a viewer is loading (until its first report, see ``load_s``)."""
+        now = self._clock()
+        with self._lock:
+            self._loading = [w for w in self._loading if now - w <= self.policy.load_s][-self.MAX_VIEWERS:]
+            self._loading.append(now)
 
     def sent(self, recording_id: str, t: float) -> None:
         """The engine sent data up to recording time ``t`` of ``recording_id`` now."""
@@ -222,6 +240,8 @@ class BacklogMeter:
         now = self._clock()
         with self._lock:
             self.reports += 1
+            if viewer not in self._viewers and self._loading:
+                self._loading.pop(0)  # a new viewer's first report: the oldest page load is done
             held = self._viewers.pop(viewer, {})
             for r in recordings:
                 rid = r.store_id.rsplit(":", 1)[-1]
@@ -233,13 +253,15 @@ class BacklogMeter:
 
     def backlog_s(self, recording_id: str) -> float | None:
         """Wall seconds since the engine sent the newest data the slowest fresh viewer holds of
-        ``recording_id`` (0 when every viewer has everything sent; ``None`` without a fresh report)."""
+        ``recording_id`` (0 when every viewer has everything sent; ``None`` without a fresh report);
+        a viewer still loading counts as behind by the time since its page was requested."""
         now = self._clock()
         with self._lock:
             views = [v[recording_id][0] for v in self._viewers.values()
                      if recording_id in v and now - v[recording_id][1] <= self.policy.stale_s]
+            loading = [now - w for w in self._loading if now - w <= self.policy.load_s]
         lags = [lag for lag in (self.latency_s(recording_id, t) for t in views) if lag is not None]
-        return max(lags) if lags else None
+        return max(lags + loading) if lags or loading else None
 
     def latency_s(self, recording_id: str, t_view: float) -> float | None:
         """How long ago the engine sent the first data after recording time ``t_view`` (what a viewer

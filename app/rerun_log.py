@@ -83,7 +83,7 @@ def _list_array(points: np.ndarray, offsets: np.ndarray, list_type: Any, dtype: 
 # --- the logger ------------------------------------------------------------------------------------
 
 
-LIVE_IMU_HZ = 30.0
+LIVE_IMU_HZ = 20.0
 """Display rate [Hz] of the IMU plots in a live session (``wekf serve``): a plot a person watches needs
 no more, and a software-rendered viewer draws every sample it has. ``wekf replay`` keeps every sample."""
 

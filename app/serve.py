@@ -162,14 +162,17 @@ class ServeConfig:
     wait_for_client: bool = False
     speed: float = 1.0
     # the gRPC proxy's buffer for viewers that connect late (the oldest messages are dropped beyond it;
-    # static data never): bounded, so a late viewer ingests the recent window, not the whole session
-    # (measured rates and the trade-off: docs/rerun-layout.md "Live stream"). A file sink is not bound.
-    memory_limit: str = "8MiB"
+    # the blueprint never, static rows only once the blueprint alone fills it): bounded, so a late viewer
+    # ingests the recent window, not the whole session. Bytes here are messages (~1.7 KiB each, chunk
+    # overhead): the blueprint takes ~150 kB, the rest holds ~200 messages, the last ~8 s of the unshed
+    # stream or ~40 s of the shed one, what a software-rendered viewer ingests in a few frames (measured
+    # rates and the trade-off: docs/rerun-layout.md "Live stream"). A file sink is not bound.
+    memory_limit: str = "512KiB"
     newest_first: bool = True  # a viewer that connects late gets the newest messages first
     shed: bool = True  # shed what the web viewer cannot keep up with (its backlog is measured either way)
     # seconds of history the live top-down view, map, error and NIS plots show (None: all; see
     # app.rerun_blueprint.blueprint: a software-rendered viewer slows down as drawn history accumulates)
-    history_s: float | None = 120.0
+    history_s: float | None = 60.0
 
     def __post_init__(self) -> None:
         if self.viewer not in ("child", "inprocess", "none"):
@@ -268,8 +271,12 @@ class LiveServer:
 
             extra = smoothed_blueprint_paths(runs)
         bp = blueprint(recording, runs, live=True, live_history_s=self.config.history_s, extra_paths=extra)
-        rr_stream.connect_grpc(self.grpc_url, default_blueprint=bp)
-        rr_stream.send_blueprint(bp)
+        rr_stream.connect_grpc(self.grpc_url)
+        if not self._streams:
+            # once, as the active and the default blueprint: it is ~90 messages (~150 kB) that the proxy
+            # keeps for late viewers whatever its memory limit, and it serves every later generation
+            # (a blueprint belongs to the application id, not to one recording)
+            rr_stream.send_blueprint(bp, make_active=True, make_default=True)
         if self._streams:  # an older generation: flush and close it
             old = self._streams[-1]
             with contextlib.suppress(Exception):
@@ -345,3 +352,28 @@ class LiveServer:
 
 def _shown(host: str) -> str:
     return "127.0.0.1" if host in ("0.0.0.0", "", "localhost") else host
+
+
+def snapshot_proxy(grpc_url: str, out: Path, wait_s: float = 5.0, host: str = "127.0.0.1") -> Path:
+    """Save what a viewer connecting to ``grpc_url`` now receives to the ``.rrd`` file ``out``.
+
+    A ``rerun`` child connects as a late client (``--save``: no viewer, no display) for ``wait_s``
+    seconds, then is stopped with SIGINT, which lets it finish the file. For tests and benchmarks: it
+    shows how much of the session the proxy's memory limit keeps for a late viewer
+    (``ServeConfig.memory_limit``)."""
+    out = Path(out)
+    out.unlink(missing_ok=True)
+    cmd = [rerun_binary(), grpc_url, "--save", str(out), "--bind", host, "--port", str(free_port(host, 0))]
+    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True, preexec_fn=die_with_parent())
+    try:
+        time.sleep(wait_s)
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(os.getpgid(proc.pid), signal.SIGINT)
+        try:
+            proc.wait(timeout=10.0)
+        except subprocess.TimeoutExpired:
+            pass
+    finally:
+        stop_process_group(proc)
+    return out

@@ -106,6 +106,7 @@ class ViewerProbe:
                 path = self.path.split("?", 1)[0]
                 if path in ("/", "/index.html") and "html" in ctype:
                     body = inject_probe(body)
+                    probe.meter.page_requested()  # a viewer is loading: see BacklogMeter.backlog_s
                 self._reply(status, body, ctype)
 
             def _reply(self, status: int, body: bytes, ctype: str = "text/plain") -> None:

@@ -34,11 +34,13 @@ when nothing could be measured.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -85,6 +87,51 @@ def wait_caught_up(page: Any, engine: Any, timeout_s: float) -> float:
     return time.time() - t0
 
 
+def count_sends() -> dict[str, tuple[int, int]]:
+    """Count the live logger's messages and arrow payload bytes per entity (wraps ``RerunLogger._send``)."""
+    from app.rerun_log import RerunLogger
+
+    counts: dict[str, tuple[int, int]] = {}
+    orig = RerunLogger._send
+
+    def send(self: Any, path: str, t: Any, columns: Any) -> None:
+        n = 0
+        for c in columns:
+            with contextlib.suppress(Exception):
+                n += c.as_arrow_array().nbytes
+        m, b = counts.get(path, (0, 0))
+        counts[path] = (m + 1, b + n)
+        orig(self, path, t, columns)
+
+    RerunLogger._send = send  # type: ignore[method-assign]
+    return counts
+
+
+def snapshot(grpc_url: str, out: Path, into: dict[str, Any]) -> None:
+    """What a viewer connecting now receives (``app.serve.snapshot_proxy``), summarised into ``into``."""
+    from rerun.chunk import RrdReader
+
+    from app.serve import snapshot_proxy
+
+    t0 = time.time()
+    path = snapshot_proxy(grpc_url, out, wait_s=4.0)
+    reader = RrdReader(path)
+    data = static = 0
+    lo = float("inf")
+    for st in reader.recordings():
+        for ch in reader.stream(store=st):
+            if ch.is_static:
+                static += 1
+                continue
+            data += 1
+            with contextlib.suppress(Exception):
+                lo = min(lo, min(c.total_seconds() for c in ch.to_record_batch().column("time").to_pylist()
+                                 if c is not None))
+    bp = sum(1 for b in reader.blueprints() for _ in reader.stream(store=b))
+    into.update({"bytes": path.stat().st_size, "data messages": data, "static": static, "blueprint": bp,
+                 "from t": round(lo, 1), "read in s": round(time.time() - t0, 1)})
+
+
 def pct(v: list[float], q: float) -> float:
     s = sorted(v)
     return s[min(len(s) - 1, round(q * (len(s) - 1)))] if s else float("nan")
@@ -123,6 +170,7 @@ def main() -> int:  # noqa: C901 - one measurement script, top to bottom
     from app.serve import LiveServer, ServeConfig, free_port
     from app.sources import build_session
 
+    sent = count_sends()
     load = None if args.no_load else subprocess.Popen([sys.executable, "-c", "while True: pass"])
     try:
         with tempfile.TemporaryDirectory() as d:
@@ -168,6 +216,9 @@ def main() -> int:  # noqa: C901 - one measurement script, top to bottom
             toggles: list[tuple[float, float, float | None]] = []  # (wall, event t, visible after s)
             late_page = None
             late: dict[str, float] = {}
+            late_got: dict[str, Any] = {}  # what a gRPC client connecting with the late viewer receives
+            d_snap = tempfile.mkdtemp(prefix="wekf-late-")
+            t_sent0, n_sent0 = time.time(), dict(sent)
             next_toggle = t_play + args.toggle_every
             value = engine.status.runs["wekf"].switches["wminet"]
             while time.time() < t_play + args.duration:
@@ -199,6 +250,9 @@ def main() -> int:  # noqa: C901 - one measurement script, top to bottom
                     late_page = browser.new_page(viewport={"width": width, "height": height})
                     late["open"] = time.time()
                     late_page.goto(srv.web_url)
+                    snap = threading.Thread(target=snapshot, args=(srv.grpc_url, Path(d_snap) / "late.rrd",
+                                                                   late_got), daemon=True)
+                    snap.start()
                 if late_page is not None and "current2" not in late:
                     lh = viewer_holds(late_page, rid)
                     if lh is not None and lh[1] is not None:
@@ -219,6 +273,9 @@ def main() -> int:  # noqa: C901 - one measurement script, top to bottom
                 viewer.screenshot(path=str(args.screenshot))
                 print(f"screenshot {args.screenshot}: paused at t={engine.status.t:.1f} s, viewer caught up "
                       f"{waited:.1f} s after the pause")
+            n_sent = {k: (m - n_sent0.get(k, (0, 0))[0], b - n_sent0.get(k, (0, 0))[1])
+                      for k, (m, b) in sent.items()}
+            wall_sent = time.time() - t_sent0
             browser.close()
             shed_hist = list(engine.shedder.history) if engine.shedder is not None else []
     finally:
@@ -261,6 +318,14 @@ def main() -> int:  # noqa: C901 - one measurement script, top to bottom
         else:
             print("late viewer: never reported the recording")
             late_ok = False
+    msgs = sum(m for m, _ in n_sent.values())
+    print(f"live sends over the replay: {msgs / wall_sent:.1f} messages/s, "
+          f"{sum(b for _, b in n_sent.values()) / wall_sent / 1024:.1f} KiB/s of arrow payload; per entity "
+          "(messages/s): " + ", ".join(f"{k} {m / wall_sent:.2f}" for k, (m, _) in
+                                      sorted(n_sent.items(), key=lambda kv: -kv[1][0])[:8]) + ", ...")
+    if late_got:
+        print("a gRPC client connecting with the late viewer received: " + ", ".join(
+            f"{k} {v}" for k, v in late_got.items()))
     if shed_hist:
         levels = [h[2] for h in shed_hist]
         measured = sum(h[1] is not None for h in shed_hist)

@@ -63,7 +63,8 @@ def test_live_plan_sends_less_at_each_level():
     assert astuple(live_plan(0, 1.0)) == (0, 1.0, 1, True, True, 20.0)
     assert astuple(live_plan(1, 1.0)) == (1, 2.0, 4, True, True, 10.0)
     assert astuple(live_plan(2, 1.0)) == (2, 4.0, 1, False, False, 5.0)
-    assert astuple(live_plan(5, 0.5)) == (5, 2.0, 1, False, False, 5.0)
+    assert astuple(live_plan(3, 1.0)) == (3, 8.0, 1, False, False, 5.0)
+    assert astuple(live_plan(5, 0.5)) == (5, 4.0, 1, False, False, 5.0)
 
 
 class _Clock:
@@ -114,6 +115,31 @@ def test_backlog_is_the_slowest_fresh_viewers():
     for i in range(2 * BacklogMeter.MAX_VIEWERS):  # many reloads: the ids are bounded
         m.report([], viewer=f"reload{i}")
     assert len(m._viewers) == BacklogMeter.MAX_VIEWERS
+
+
+def test_a_loading_viewer_counts_as_behind_until_it_reports():
+    """A page handed out and not reported yet (its wasm still compiling) is behind by its age, so the
+    engine sends fewer, larger batches for it to catch up on; its first report ends that, and a page
+    that never reports stops counting after load_s."""
+    clk = _Clock()
+    m = BacklogMeter(ShedPolicy(stale_s=5.0, load_s=60.0), clock=clk)
+    for k in range(10):  # data up to t = 10 ... 19, sent at wall 100 ... 109
+        m.sent("r1", 10.0 + k)
+        clk.now += 1.0
+    m.report([ViewerRecording("Recording:wekf:r1", 0.0, 19.0, 19.0)], viewer="first")
+    assert m.backlog_s("r1") == 0.0
+    m.page_requested()  # at wall 110
+    clk.now += 7.0
+    m.report([ViewerRecording("Recording:wekf:r1", 0.0, 19.0, 19.0)], viewer="first")  # not the new one
+    assert m.backlog_s("r1") == pytest.approx(7.0)
+    sh = Shedder(m, live_log_s=1.0)
+    assert [sh.after_send("r1", 19.0).level for _ in range(4)] == [1, 2, 2, 2]  # 7 s: above 4, not 8
+    m.report([ViewerRecording("Recording:wekf:r1", 0.0, 19.0, 19.0)], viewer="late")  # it has loaded
+    assert m.backlog_s("r1") == 0.0
+    m.page_requested()  # a request that never becomes a viewer
+    clk.now += 61.0
+    m.report([ViewerRecording("Recording:wekf:r1", 0.0, 19.0, 19.0)], viewer="first")
+    assert m.backlog_s("r1") == 0.0
 
 
 def test_shedder_escalates_while_the_viewer_falls_behind_and_recovers():
@@ -168,11 +194,13 @@ def test_viewer_probe_serves_the_page_with_the_probe_and_takes_reports():
         base = f"http://127.0.0.1:{probe.port}"
         page = urllib.request.urlopen(base + "/?url=rerun%2Bhttp%3A%2F%2Fx", timeout=10).read()
         assert page == b"<html><body>viewer" + PROBE_JS.encode() + b"</body></html>"
+        assert len(meter._loading) == 1  # a viewer is loading
         assert urllib.request.urlopen(base + "/re_viewer_bg.wasm", timeout=10).read() == b"\x00wasm\x01"
         state = (DATA / "viewer_state_rerun_0.41.bin").read_bytes()
         req = urllib.request.Request(base + STATE_PATH + "?viewer=page1", data=state, method="POST")
         assert urllib.request.urlopen(req, timeout=10).status == 204
         assert meter.reports == 1 and list(meter._viewers) == ["page1"]  # the page's own id
+        assert meter._loading == []  # ... and it has loaded
         meter.sent("exp1", 1705.99)
         assert meter.backlog_s("exp1") == 0.0
     finally:
