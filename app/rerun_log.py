@@ -107,6 +107,10 @@ class LayoutConfig:
     # On a deferring stream (``write_rrd``): send buffered rows once they span this much recording time
     # (bounds the memory held back; larger batches mean fewer, cheaper ``send_columns`` calls).
     defer_batch_s: float = 120.0
+    # Live (``hold``): the map's rows (a tab not shown by default) go out once they span this much
+    # recording time, and at the recording's end, not with every send: 4 of ~25 messages a send fewer
+    # for a viewer whose ingest is bounded in messages (docs/rerun-layout.md "Live stream"). 0: every send.
+    live_map_s: float = 10.0
 
     def __post_init__(self) -> None:
         if self.k_sigma <= 0 or self.cov_rate_hz <= 0 or self.position_rate_hz <= 0:
@@ -115,6 +119,8 @@ class LayoutConfig:
             raise ValueError("track_segment_s must be positive and imu_decimation >= 1")
         if not self.defer_batch_s > 0:
             raise ValueError("defer_batch_s must be positive")
+        if not self.live_map_s >= 0:
+            raise ValueError("live_map_s must be >= 0")
 
 
 @dataclass
@@ -139,6 +145,20 @@ class _Pending:
 
     def empty(self) -> bool:
         return self.rec_until is None and not self.runs and not self.updates and not self.events
+
+
+@dataclass
+class _MapRows:
+    """Live map rows held back (``LayoutConfig.live_map_s``), per entity, in call order."""
+
+    points: dict[str, list[tuple[np.ndarray, np.ndarray]]] = field(default_factory=dict)  # t, (lat, lon)
+    lines: dict[str, list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = field(default_factory=dict)
+    t_lo: float = np.inf  # oldest / newest time held
+    t_hi: float = -np.inf
+
+    def note(self, t: np.ndarray) -> None:
+        if t.size:
+            self.t_lo, self.t_hi = min(self.t_lo, float(t.min())), max(self.t_hi, float(t.max()))
 
 
 @dataclass
@@ -184,6 +204,7 @@ class RerunLogger:
         self._styled: set[tuple[str, str]] = set()
         self._rec_req = -np.inf  # recording streams requested up to here (== _rec_t unless deferring)
         self._pending = _Pending()
+        self._map = _MapRows()
         self._gt_en: tuple[np.ndarray, np.ndarray] | None = None
         try:  # held-back rows are measured from here
             self._drained_t = float(self.recording.t_start)
@@ -249,6 +270,57 @@ class RerunLogger:
         if pend.events:
             self._send_events(np.concatenate([e[0] for e in pend.events]),
                               [s for e in pend.events for s in e[1]], [s for e in pend.events for s in e[2]])
+        self._flush_map()
+
+    # -- the map (live: held for live_map_s)
+    def _map_held(self) -> bool:
+        return self.hold and self.config.live_map_s > 0
+
+    def _send_geo_points(self, path: str, t: np.ndarray, latlon: np.ndarray) -> None:
+        import rerun as rr
+
+        if self._map_held():
+            self._map.points.setdefault(path, []).append((t, latlon))
+            self._map.note(t)
+        else:
+            self._send(path, t, rr.GeoPoints.columns(positions=latlon))
+
+    def _send_geo_lines(self, path: str, times: np.ndarray, pts: np.ndarray, offsets: np.ndarray) -> None:
+        """Line strings ``pts[offsets[j]:offsets[j+1]]`` [(lat, lon)], one per row of ``times``."""
+        import rerun as rr
+
+        if self._map_held():
+            self._map.lines.setdefault(path, []).append((times, pts, offsets))
+            self._map.note(times)
+            return
+        geo = _list_array(pts, offsets, _list_types()[1], np.float64)
+        ones = np.ones(len(times), dtype=np.int64)
+        self._send(path, times, rr.GeoLineStrings.columns(line_strings=geo).partition(ones))
+
+    def _flush_map(self) -> None:
+        """Send the held map rows once they span ``live_map_s`` or the recording has been sent to its end."""
+        m = self._map
+        if not (m.points or m.lines):
+            return
+        try:
+            at_end = self._rec_req >= float(self.recording.t_end) - 1e-9
+        except ValueError:
+            at_end = True
+        if not (at_end or m.t_hi - m.t_lo >= self.config.live_map_s):
+            return
+        self._map = _MapRows()
+        held, self.hold = self.hold, False  # send now
+        try:
+            for path, parts in m.points.items():
+                self._send_geo_points(path, np.concatenate([p[0] for p in parts]),
+                                      np.concatenate([p[1] for p in parts]))
+            for path, lparts in m.lines.items():
+                shift = np.cumsum([0] + [len(p[1]) for p in lparts[:-1]])
+                offsets = np.concatenate([[0]] + [p[2][1:] + k for p, k in zip(lparts, shift, strict=True)])
+                self._send_geo_lines(path, np.concatenate([p[0] for p in lparts]),
+                                     np.concatenate([p[1] for p in lparts]), offsets)
+        finally:
+            self.hold = held
 
     # -- static
     def log_static(self) -> None:
@@ -346,7 +418,7 @@ class RerunLogger:
                 self._send(GNSS_POINTS, g.t[sel], rr.Points3D.columns(positions=flat(g.p_n[sel])))
                 if self.has_geo:
                     latlon = np.stack([g.lat_deg[sel], g.lon_deg[sel]], axis=-1)
-                    self._send(MAP_GNSS, g.t[sel], rr.GeoPoints.columns(positions=latlon))
+                    self._send_geo_points(MAP_GNSS, g.t[sel], latlon)
         gt = R.truth
         if gt is not None:
             sel = np.flatnonzero((gt.t > t0) & (gt.t <= t_until))
@@ -368,13 +440,10 @@ class RerunLogger:
         cur.last_point = p2[-1].copy()
         times = t[ends - 1]
         ones = np.ones(len(ends), dtype=np.int64)  # one strip per row
-        strip_t, geo_t = _list_types()
-        strips = _list_array(pts, offsets, strip_t, np.float32)
+        strips = _list_array(pts, offsets, _list_types()[0], np.float32)
         self._send(path, times, rr.LineStrips3D.columns(strips=strips).partition(ones))
-        if geo_path is not None:
-            # GeoLineStrings take (lat, lon) pairs; one line string per piece.
-            geo = _list_array(self._geo(pts), offsets, geo_t, np.float64)
-            self._send(geo_path, times, rr.GeoLineStrings.columns(line_strings=geo).partition(ones))
+        if geo_path is not None:  # GeoLineStrings take (lat, lon) pairs; one line string per piece
+            self._send_geo_lines(geo_path, times, self._geo(pts), offsets)
 
     # -- runs
     def log_run(self, run: str, t: np.ndarray, p_n: np.ndarray, P_pp: np.ndarray) -> np.ndarray | None:

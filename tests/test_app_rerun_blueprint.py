@@ -49,12 +49,12 @@ def test_live_blueprint_follows_and_scrolls_the_imu_plots():
 
 def test_blueprint_plot_legends_and_error_axis():
     """Error and NIS legends sit in a corner, the IMU plots have none; the error axis starts at five
-    GNSS sigmas (a diverged run does not squash the others); live IMU plots are decimated to ~30 Hz."""
+    GNSS sigmas (a diverged run does not squash the others); live IMU plots are decimated to ~20 Hz."""
     from recordings.default import default_recording
 
     rec = default_recording()
     assert B.error_axis_m(rec) == pytest.approx(5 * 2.5)  # the default's GNSS: 2.5 m per axis
-    assert L.live_imu_decimation(rec) == 4  # 120 Hz -> 30 Hz
+    assert L.live_imu_decimation(rec) == 6  # 120 Hz -> 20 Hz
     bp = B.blueprint(rec, ("ekf", "wekf"))
     errors, nis, imu_tabs = bp.root_container.contents[1].contents[:3]
 
@@ -131,3 +131,40 @@ def test_top_down_view_frames_the_truth_track(live):
     assert (pts[:, 1] > n0).all() and (pts[:, 1] < n1).all()
     span = pts.max(axis=0) - pts.min(axis=0)
     assert max(span[0] / (e1 - e0), span[1] / (n1 - n0)) > 0.5
+
+
+def test_the_served_blueprint_read_back_bounds_every_live_time_range(tmp_path):
+    """The blueprint ``wekf serve`` sends (ServeConfig's history), saved and read back: every view and
+    override time range on ``time`` starts a bounded span before the cursor (history views
+    ``history_s``, IMU plots 20 s), none from the beginning of time: a frame's cost stays flat however
+    long the session."""
+    from recordings.default import default_recording
+    from rerun.chunk import RrdReader
+
+    from app.serve import ServeConfig
+
+    rec = default_recording()
+    history = ServeConfig().history_s
+    assert history is not None and history <= 60.0
+    starts: dict[str, list[float | None]] = {}
+    for name, kw in (("live", {"live": True, "live_history_s": history}), ("file", {})):
+        path = tmp_path / f"{name}.rbl"
+        B.blueprint(rec, ("ekf", "wekf"), **kw).save("wekf", str(path))
+        reader = RrdReader(path)
+        starts[name] = []
+        for store in reader.blueprints():
+            for ch in reader.stream(store=store):
+                if not ch.entity_path.endswith("VisibleTimeRanges"):
+                    continue
+                for row in ch.to_record_batch().column("VisibleTimeRanges:ranges").to_pylist():
+                    for r in row or []:
+                        assert r["timeline"] == "time"
+                        assert r["range"]["end"] == 0  # up to the cursor
+                        s = r["range"]["start"]
+                        starts[name].append(None if s is None else s / 1e9)
+    live = starts["live"]
+    # top-down, errors, NIS, two plots per IMU (and the map's entities)
+    assert len(live) >= 3 + 2 * len(rec.imus)
+    assert all(s is not None and -history <= s <= 0.0 for s in live), live
+    assert sorted(set(live)) == [-history, -20.0]
+    assert None in starts["file"]  # a file shows everything up to the cursor

@@ -215,3 +215,43 @@ def test_shed_imu_stretch_is_a_gap_not_a_line():
     assert mid.size > 0 and np.allclose(np.diff(mid), 4 / 100.0)
     gyro_clears = [t for path, t, a in s.rows if path == "imu/RR/gyro" and a.endswith("Clear")]
     assert len(gyro_clears) == 2  # every IMU series, acc and gyro
+
+
+def test_live_map_rows_are_held_for_live_map_s_and_all_arrive(tmp_path):
+    """Live (``hold``), the map's rows go out once they span ``live_map_s`` (and at the recording's end)
+    instead of with every send: far fewer messages, the same rows, and the track pieces still join."""
+    import rerun as rr
+
+    R = tiny_recording(duration=12.0)
+    assert R.origin is not None
+    runs = ("ekf",)
+    t = R.truth.t
+    p = R.truth.p_n + [0.3, -0.4, 0.0]
+    P = np.tile(np.diag([1.0, 0.25, 1.0]), (t.size, 1, 1))
+    out = {}
+    for name, live_map_s in (("every", 0.0), ("held", 5.0)):
+        path = tmp_path / f"{name}.rrd"
+        stream = rr.RecordingStream("wekf-test", recording_id=name)
+        stream.save(str(path))
+        lg = L.RerunLogger(stream, R, runs, config=L.LayoutConfig(live_map_s=live_map_s), hold=True)
+        lg.log_static()
+        edges = np.searchsorted(t, np.arange(float(t[0]) + 1.0, float(t[-1]), 1.0))  # 1 s live sends
+        for a, b in zip(np.r_[0, edges], np.r_[edges, t.size], strict=True):
+            lg.log_recording(float(t[b - 1]) if b < t.size else float(R.t_end))
+            lg.log_run("ekf", t[a:b], p[a:b], P[a:b])
+            lg.flush()
+        stream.flush()
+        stream.disconnect()
+        out[name] = path
+    for entity, comp in (("/map/runs/ekf", "line_strings"), ("/map/gt", "line_strings"),
+                         ("/map/gnss", "positions")):
+        chunks = {k: sum(1 for ch in RrdReader(v).stream() if ch.entity_path == entity and not ch.is_static)
+                  for k, v in out.items()}
+        assert chunks["every"] >= 11 and chunks["held"] <= 3, (entity, chunks)  # 12 sends vs 12 s / 5 s
+        (t1, v1), (t2, v2) = (_read(out[k], entity, comp) for k in ("every", "held"))
+        assert np.array_equal(t1, t2) and len(v1) == len(v2)
+        assert all(np.allclose(np.asarray(a, dtype=float), np.asarray(b, dtype=float)) for a, b in zip(v1, v2))
+    # the held track pieces join up into the run's whole polyline, as the world view's do
+    _, strips = _read(out["held"], "/map/runs/ekf", "line_strings")
+    pieces = [np.asarray(st[0]) for st in strips]
+    assert sum(len(q) for q in pieces) - (len(pieces) - 1) == t.size
