@@ -138,10 +138,10 @@ def test_the_served_blueprint_read_back_bounds_every_live_time_range(tmp_path):
     override time range on ``time`` starts a bounded span before the cursor (history views
     ``history_s``, IMU plots 20 s), none from the beginning of time: a frame's cost stays flat however
     long the session."""
-    from recordings.default import default_recording
     from rerun.chunk import RrdReader
 
     from app.serve import ServeConfig
+    from recordings.default import default_recording
 
     rec = default_recording()
     history = ServeConfig().history_s

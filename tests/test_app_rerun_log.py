@@ -250,7 +250,8 @@ def test_live_map_rows_are_held_for_live_map_s_and_all_arrive(tmp_path):
         assert chunks["every"] >= 11 and chunks["held"] <= 3, (entity, chunks)  # 12 sends vs 12 s / 5 s
         (t1, v1), (t2, v2) = (_read(out[k], entity, comp) for k in ("every", "held"))
         assert np.array_equal(t1, t2) and len(v1) == len(v2)
-        assert all(np.allclose(np.asarray(a, dtype=float), np.asarray(b, dtype=float)) for a, b in zip(v1, v2))
+        assert all(np.allclose(np.asarray(a, dtype=float), np.asarray(b, dtype=float))
+                   for a, b in zip(v1, v2, strict=True))
     # the held track pieces join up into the run's whole polyline, as the world view's do
     _, strips = _read(out["held"], "/map/runs/ekf", "line_strings")
     pieces = [np.asarray(st[0]) for st in strips]
