@@ -10,7 +10,7 @@ What it does:
 2. A simulated recording (``bench_replay``'s: two wheel IMUs at 120 Hz, 5 Hz GNSS) is served by
    :class:`app.serve.LiveServer` as ``wekf serve`` does (``rerun`` child on 127.0.0.1 with the
    default server memory limit and ``--newest-first``, the viewer page through
-   :mod:`app.viewer_probe`, IMU plots decimated to ~30 Hz, runs ``ekf`` and ``wekf``), paused.
+   :mod:`app.viewer_probe`, IMU plots decimated to ~20 Hz, runs ``ekf`` and ``wekf``), paused.
 3. One headless Debian Chromium opens the viewer page; once the wasm viewer reports the recording
    (it takes tens of seconds to load here) the replay plays at x1 for ``--duration`` seconds.
 4. Latency, from the viewer's own state (what ``app.viewer_probe`` reads, here read by the benchmark
@@ -23,10 +23,13 @@ What it does:
    toggle is "visible" once the viewer holds the toggle's event time (messages are ingested in order,
    so it then has the event row).
 6. ``--late`` seconds into the replay a second page opens the viewer: time until it reports the
-   recording (wasm load), until it is current (latency <= 5 s, and <= 2 s), and how much history it got.
+   recording (wasm load), until it is current (latency <= 5 s, and <= 2 s), and how much history it got;
+   at the same moment a gRPC client (``app.serve.snapshot_proxy``) saves what a viewer connecting then
+   receives from the proxy (bytes, messages, the oldest time).
 
 Prints the latency distribution (p50 / p95 / max), censored samples (no report of the current recording),
-the toggles' visibility, the late viewer's numbers and the engine's shedding levels. Exit 0 when p95 <= 5 s,
+the toggles' visibility, the late viewer's numbers, the live sends (messages/s and arrow payload per
+entity, counted at ``RerunLogger._send``) and the engine's shedding levels. Exit 0 when p95 <= 5 s,
 every toggle visible within 15 s and the late viewer current within 10 s of its load; 1 otherwise; 2
 when nothing could be measured.
 """
@@ -329,8 +332,8 @@ def main() -> int:  # noqa: C901 - one measurement script, top to bottom
     if shed_hist:
         levels = [h[2] for h in shed_hist]
         measured = sum(h[1] is not None for h in shed_hist)
-        print(f"engine sends: {len(shed_hist)} ({measured} with a viewer report); shedding level 0/1/2: "
-              + "/".join(str(levels.count(k)) for k in range(3)))
+        print(f"engine sends: {len(shed_hist)} ({measured} with a viewer report); shedding level 0/1/2/3: "
+              + "/".join(str(levels.count(k)) for k in range(4)))
     ok = pct(lat, 0.95) <= TARGET_P95_S and n_ok == len(toggles) and late_ok
     print("targets (p95 <= 5 s, every toggle visible within 15 s, late viewer current within 10 s): "
           + ("met" if ok else "NOT met"))
