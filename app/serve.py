@@ -265,17 +265,18 @@ class LiveServer:
         runs = tuple(s.name for s in self.session.specs)
         rr_stream = rr.RecordingStream("wekf",
                                        recording_id=f"wekf-{recording.name}-{os.getpid()}-{generation}")
-        extra: tuple[tuple[str, ...], tuple[str, ...]] = ((), ())
-        if all(getattr(s.config, "store_smoother", False) for s in self.session.specs):
-            from .smooth_log import smoothed_blueprint_paths  # the panel's "smooth so far" tracks
-
-            extra = smoothed_blueprint_paths(runs)
-        bp = blueprint(recording, runs, live=True, live_history_s=self.config.history_s, extra_paths=extra)
         rr_stream.connect_grpc(self.grpc_url)
         if not self._streams:
             # once, as the active and the default blueprint: it is ~90 messages (~150 kB) that the proxy
             # keeps for late viewers whatever its memory limit, and it serves every later generation
             # (a blueprint belongs to the application id, not to one recording)
+            extra: tuple[tuple[str, ...], tuple[str, ...]] = ((), ())
+            if all(getattr(s.config, "store_smoother", False) for s in self.session.specs):
+                from .smooth_log import smoothed_blueprint_paths  # the panel's "smooth so far" tracks
+
+                extra = smoothed_blueprint_paths(runs)
+            bp = blueprint(recording, runs, live=True, live_history_s=self.config.history_s,
+                           extra_paths=extra)
             rr_stream.send_blueprint(bp, make_active=True, make_default=True)
         if self._streams:  # an older generation: flush and close it
             old = self._streams[-1]

@@ -3,7 +3,7 @@
     nice -n 10 .venv/bin/python scripts/readme_screenshot.py [--out docs/screenshot.png] [--outage 60:80]
 
 Serves the default recording (120 s, runs ``ekf`` and ``wekf``) exactly as ``wekf serve`` does
-(:class:`app.serve.LiveServer`, the live blueprint, IMU plots at ~30 Hz, shedding on), opens the Rerun
+(:class:`app.serve.LiveServer`, the live blueprint, IMU plots at ~20 Hz, shedding on), opens the Rerun
 web viewer in Debian's headless Chromium (1280x720, software WebGL), plays x1 once the viewer reports
 the recording, switches a GNSS outage on and off (``--outage``, as the panel's outage button does), and
 once the replay ends and the viewer holds everything, saves the page. The time panel is collapsed (no
