@@ -53,7 +53,7 @@ from recordings.gnss_model import GnssErrorModel, apply_gnss_model
 from recordings.model import GroundTruth, Recording
 from recordings.ops import interp_vector, path_length
 
-from .executor import Executor, Plan, SerialExecutor, Task, run_plans
+from .executor import Executor, Parallel, Plan, SerialExecutor, Task, _one_step, run_plans
 from .presets import PRESETS
 
 log = logging.getLogger(__name__)
@@ -434,6 +434,39 @@ def _wekf_variants(cfg: EvalConfig) -> list[str]:
     return [v for v in cfg.variants if PRESETS[v].wminet]
 
 
+def _run_cost(case: Case, cfg: EvalConfig, test: bool) -> float:
+    """A run's estimated cost for the scheduler (:attr:`app.executor.Task.priority`): the recording's
+    seconds, plus a test run's outages (each re-runs its own length from a snapshot)."""
+    t = getattr(getattr(case.recording, "truth", None), "t", None)
+    span = float(t[-1] - t[0]) if t is not None and len(t) else 0.0
+    return span + (cfg.outage_positions * sum(cfg.outage_lengths) if test else 0.0)
+
+
+def _test_tasks(cases: Sequence[Case], cfg: EvalConfig, ex: Executor, runs: Sequence[tuple[int, int, str]],
+                chosen: Mapping[str, float]) -> list[Task]:
+    """The test-run tasks of ``runs`` (case index, seed, variant), variant ``v`` with K ``chosen[v]``."""
+    from . import tasks
+
+    todo = []
+    for i, s, v in runs:
+        c, k = cases[i], chosen.get(v, 1.0)
+        todo.append(Task(f"{v} on {c.name} (IMU {c.imu_id}, seed {s}, K {k:g})", tasks.variant_run,
+                         _shared_case(ex, c), dict(imu=c.imu_id, variant=v, cfg=cfg, seed=s, r_scale=k,
+                                                   test=True, keep_series=(s == 0)),
+                         priority=_run_cost(c, cfg, True)))
+    return todo
+
+
+def _swept_tests(val_cases: Sequence[Case], test_cases: Sequence[Case], cfg: EvalConfig, ex: Executor,
+                 runs: Sequence[tuple[int, int, str]]) -> Plan:
+    """The R sweep, then the test runs that need its choice; returns (chosen, sweep rows, those runs)."""
+    waiting = max((_run_cost(test_cases[i], cfg, True) for i, _, _ in runs), default=0.0)
+    chosen, sweep = yield from _sweep_plan(val_cases, cfg, ex, tuple(c.name for c in test_cases),
+                                           waiting=waiting)
+    done = yield "evaluate", _test_tasks(test_cases, cfg, ex, runs, chosen)
+    return chosen, sweep, done
+
+
 def _shared_case(ex: Executor, case: Case) -> tuple[Any, Any]:
     """The executor's handles of a case's recording and WMINet fixes (each object shipped once)."""
     return (ex.share(case.recording, case.name),
@@ -461,8 +494,9 @@ def select_r_scales(
 
 
 def _sweep_plan(val_cases: Sequence[Case], cfg: EvalConfig, ex: Executor, test_names: Iterable[str],
-                runner: Callable[..., ScoredRun] | None = None) -> Plan:
-    """:func:`select_r_scales` as a plan (:func:`app.executor.run_plans`): one step, the sweep's tasks."""
+                runner: Callable[..., ScoredRun] | None = None, waiting: float = 0.0) -> Plan:
+    """:func:`select_r_scales` as a plan (:func:`app.executor.run_plans`): one step, the sweep's tasks;
+    ``waiting``: the estimated work waiting for its choice (added to the tasks' priority)."""
     from . import tasks
 
     names = tuple(c.name for c in val_cases)
@@ -479,7 +513,7 @@ def _sweep_plan(val_cases: Sequence[Case], cfg: EvalConfig, ex: Executor, test_n
     todo = [
         Task(f"R sweep: {v} on {c.name} (IMU {c.imu_id}, seed {1000 + s}, K {k:g})", tasks.variant_run,
              _shared_case(ex, c), dict(imu=c.imu_id, variant=v, cfg=cfg, seed=1000 + s, r_scale=k,
-                                       runner=runner))
+                                       runner=runner), priority=_run_cost(c, cfg, False) + waiting)
         for v in variants
         for k in cfg.r_scales
         for c in val_cases
@@ -536,9 +570,8 @@ def evaluation(
     title: str = "",
 ) -> Plan:
     """:func:`evaluate` as a plan (:func:`app.executor.run_plans`, which runs several side by side): the R
-    sweep's tasks, then the test runs' tasks; returns the :class:`EvalResult`."""
-    from . import tasks
-
+    sweep's tasks, then the test runs that need its K, and beside both the test runs that do not (every
+    run in the serial order in the result); returns the :class:`EvalResult`."""
     test_names = tuple(c.name for c in test_cases)
     if len(set(test_names)) != len(test_names):
         raise ValueError(f"test recordings need distinct names, got {test_names}")
@@ -549,23 +582,23 @@ def evaluation(
     if skipped:
         notes.append(f"variants {skipped} skipped: no WMINet fixes (no network) for every recording")
     cfg = replace(cfg, variants=tuple(variants))
-    if chosen_r is None:
-        if _wekf_variants(cfg) and not val_cases:
-            raise ValueError("WEKF variants need validation cases to choose the R-inflation factor")
-        chosen, sweep = yield from _sweep_plan(val_cases, cfg, ex, test_names)
-    else:
-        chosen, sweep = dict(chosen_r), []
-        notes.append("R-inflation factors were given, not chosen by a sweep: " + json.dumps(chosen))
-    todo = [
-        Task(f"{v} on {case.name} (IMU {case.imu_id}, seed {s}, K {chosen.get(v, 1.0):g})", tasks.variant_run,
-             _shared_case(ex, case), dict(imu=case.imu_id, variant=v, cfg=cfg, seed=s,
-                                          r_scale=chosen.get(v, 1.0), test=True, keep_series=(s == 0)))
-        for case in test_cases
-        for s in range(cfg.seeds)
-        for v in variants
-    ]
-    runs: list[ScoredRun] = yield "evaluate", todo
-    return EvalResult(cfg, runs, sweep, chosen, test_names, tuple(c.name for c in val_cases), title, notes)
+    order = [(i, s, v) for i in range(len(test_cases)) for s in range(cfg.seeds) for v in variants]
+    val_names = tuple(c.name for c in val_cases)
+    if chosen_r is not None:
+        notes.append("R-inflation factors were given, not chosen by a sweep: " + json.dumps(dict(chosen_r)))
+        runs = yield "evaluate", _test_tasks(test_cases, cfg, ex, order, chosen_r)
+        return EvalResult(cfg, runs, [], dict(chosen_r), test_names, val_names, title, notes)
+    if _wekf_variants(cfg) and not val_cases:
+        raise ValueError("WEKF variants need validation cases to choose the R-inflation factor")
+    # the test runs that need the sweep's K wait for it; the others (no WMINet) run beside the sweep
+    late = [r for r in order if PRESETS[r[2]].wminet]
+    early = [r for r in order if not PRESETS[r[2]].wminet]
+    (chosen, sweep, late_runs), early_runs = yield Parallel([
+        _swept_tests(val_cases, test_cases, cfg, ex, late),
+        _one_step("evaluate", _test_tasks(test_cases, cfg, ex, early, {}))])
+    got = dict(zip(late, late_runs, strict=True)) | dict(zip(early, early_runs, strict=True))
+    runs = [got[r] for r in order]  # the serial order, whatever ran first
+    return EvalResult(cfg, runs, sweep, chosen, test_names, val_names, title, notes)
 
 
 def outage_plan(case: Case, cfg: EvalConfig) -> list[tuple[float, float]]:

@@ -22,6 +22,7 @@ are cancelled: nothing is dropped silently). Ctrl-C cancels the remaining tasks 
 
 from __future__ import annotations
 
+import heapq
 import logging
 import os
 import pickle
@@ -50,6 +51,11 @@ class Task:
     fn: Callable[..., Any]
     shared: tuple[Any, ...] = ()
     kwargs: Mapping[str, Any] = field(default_factory=dict)
+    #: Which ready task starts first (larger first; ties: the order they became ready). A plan sets it to
+    #: the estimated work on the longest chain through the task: its own cost plus that of the tasks
+    #: waiting for its result (critical path first, then longest first: LPT), so the workers stay busy
+    #: to the end. It never changes a result.
+    priority: float = 0.0
 
     def describe(self) -> str:
         """The name and the inputs (shared objects by their name), for error messages."""
@@ -108,34 +114,7 @@ class Executor:
 
     def map(self, tasks: Sequence[Task], *, desc: str = "tasks", progress: bool = False) -> list[Any]:
         """Every task's result, in task order. A failing task is retried once, then :class:`TaskFailed`."""
-        tasks = list(tasks)
-        results: list[Any] = [None] * len(tasks)
-        retried: set[int] = set()
-        bar = progress_bar(len(tasks), progress, desc)
-        pending: dict[Any, int] = {}
-        try:
-            for i, t in enumerate(tasks):
-                pending[self._submit(t)] = i
-            while pending:
-                for fut in self._wait(list(pending)):
-                    i = pending.pop(fut)
-                    try:
-                        results[i] = self._result(fut)
-                    except Exception as exc:
-                        if i in retried:
-                            raise TaskFailed(tasks[i], exc) from exc
-                        retried.add(i)
-                        log.warning("task %s failed (%s: %s); retrying once", tasks[i].name,
-                                    type(exc).__name__, exc)
-                        pending[self._submit(tasks[i])] = i
-                        continue
-                    bar.update(1)
-        except BaseException as exc:
-            self._cancel(list(pending), interrupted=isinstance(exc, KeyboardInterrupt))
-            raise
-        finally:
-            bar.close()
-        return results
+        return run_plans(self, [_one_step(desc, list(tasks))], progress)[0]
 
     def close(self) -> None:
         self._shared.clear()
@@ -145,6 +124,11 @@ class Executor:
 
     def __exit__(self, *exc: Any) -> None:
         self.close()
+
+    #: Tasks handed to the engine beyond one per worker (hides the round trip between a task's end and the
+    #: next submission); the rest wait in the scheduler, where a task that becomes ready later can still
+    #: go first.
+    prefetch = 0
 
     # engine hooks
     def _put(self, obj: Any, label: str) -> Any:
@@ -378,34 +362,121 @@ class _Label:
     label: str
 
 
-#: A plan: a generator that yields steps ``(description, tasks)``, is sent back each step's results (in
-#: task order) and returns its value; :func:`run_plans` runs several in lockstep.
-Plan = Generator[tuple[str, list[Task]], list[Any], Any]
+# --- plans and the scheduler ------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Parallel:
+    """A plan step: run ``plans`` side by side; the plan is sent the list of their return values."""
+
+    plans: Sequence[Plan]
+
+
+#: A plan: a generator that yields steps, either ``(description, tasks)`` (it is sent back the tasks'
+#: results, in task order) or :class:`Parallel` (sub-plans), and returns its value. :func:`run_plans`
+#: runs plans as a dependency graph: a step's tasks are submitted as soon as the step is reached, however
+#: far the other plans are, so independent work fills the workers while a plan waits for its own step.
+Plan = Generator[Any, Any, Any]
+
+
+def _one_step(desc: str, tasks: list[Task]) -> Plan:
+    results = yield desc, tasks
+    return results
+
+
+class _Scheduler:
+    """The ready tasks of every plan in one priority queue (:attr:`Task.priority`), at most
+    ``workers + prefetch`` of them on the engine at a time; a task's result goes to its step."""
+
+    def __init__(self, ex: Executor, progress: bool) -> None:
+        self.ex = ex
+        self.ready: list[tuple[float, int, Task, Callable[[Any], None]]] = []  # heap
+        self.running: dict[Any, tuple[int, Task, Callable[[Any], None]]] = {}
+        self.retried: set[int] = set()
+        self.seq = 0
+        self.bar = progress_bar(0, progress, "tasks")
+        self.descs: dict[str, None] = {}
+
+    def add(self, desc: str, task: Task, done: Callable[[Any], None]) -> None:
+        if desc not in self.descs:
+            self.descs[desc] = None
+            self.bar.set_description(" + ".join(self.descs), refresh=False)
+        heapq.heappush(self.ready, (-float(task.priority), self.seq, task, done))
+        self.seq += 1
+        self.bar.total += 1
+        self.bar.refresh()
+
+    def run(self) -> None:
+        ex, limit = self.ex, self.ex.workers + self.ex.prefetch
+        try:
+            while self.ready or self.running:
+                while self.ready and len(self.running) < limit:
+                    _, seq, task, done = heapq.heappop(self.ready)
+                    self.running[ex._submit(task)] = (seq, task, done)
+                for fut in ex._wait(list(self.running)):
+                    seq, task, done = self.running.pop(fut)
+                    try:
+                        result = ex._result(fut)
+                    except Exception as exc:
+                        if seq in self.retried:
+                            raise TaskFailed(task, exc) from exc
+                        self.retried.add(seq)
+                        log.warning("task %s failed (%s: %s); retrying once", task.name,
+                                    type(exc).__name__, exc)
+                        self.running[ex._submit(task)] = (seq, task, done)
+                        continue
+                    self.bar.update(1)
+                    done(result)  # may make further steps ready
+        except BaseException as exc:
+            ex._cancel(list(self.running), interrupted=isinstance(exc, KeyboardInterrupt))
+            raise
+        finally:
+            self.bar.close()
+
+    def start(self, plan: Plan, deliver: Callable[[Any], None]) -> None:
+        """Advance ``plan`` to its first step that waits for work; ``deliver`` gets its return value."""
+        self._advance(plan, None, deliver)
+
+    def _advance(self, plan: Plan, value: Any, deliver: Callable[[Any], None]) -> None:
+        while True:
+            try:
+                step = plan.send(value)
+            except StopIteration as stop:
+                deliver(stop.value)
+                return
+            if isinstance(step, Parallel):
+                subs, value = list(step.plans), []
+            else:
+                desc, todo = step
+                subs, value = list(todo), []
+            if not subs:
+                continue
+            out: list[Any] = [None] * len(subs)
+            left = [len(subs)]
+
+            def got(i: int, v: Any, out: list[Any] = out, left: list[int] = left, plan: Plan = plan) -> None:
+                out[i] = v
+                left[0] -= 1
+                if left[0] == 0:
+                    self._advance(plan, out, deliver)
+
+            for i, sub in enumerate(subs):
+                if isinstance(step, Parallel):
+                    self.start(sub, lambda v, i=i, got=got: got(i, v))
+                else:
+                    self.add(desc, sub, lambda v, i=i, got=got: got(i, v))
+            return
 
 
 def run_plans(ex: Executor, plans: Sequence[Plan], progress: bool = False) -> list[Any]:
-    """Every plan's return value. The plans advance in lockstep: each round, the current step of every
-    unfinished plan goes into one :meth:`Executor.map` (so independent evaluations' tasks run side by
-    side), and each plan gets its own results back in its own task order (the serial result)."""
+    """Every plan's return value. Each plan advances on its own (a step's tasks start when it is
+    reached) and gets its results in its own task order, whatever the completion order: the serial
+    result. Ready tasks start by :attr:`Task.priority`."""
     out: list[Any] = [None] * len(plans)
-    steps: dict[int, tuple[str, list[Task]]] = {}
-
-    def advance(i: int, results: list[Any] | None) -> None:
-        try:
-            steps[i] = next(plans[i]) if results is None else plans[i].send(results)
-        except StopIteration as stop:
-            out[i] = stop.value
-
-    for i in range(len(plans)):
-        advance(i, None)
-    while steps:
-        current = [(i, steps.pop(i)) for i in sorted(steps)]
-        desc = " + ".join(dict.fromkeys(d for _, (d, _) in current))
-        results = ex.map([t for _, (_, ts) in current for t in ts], desc=desc, progress=progress)
-        k = 0
-        for i, (_, ts) in current:
-            advance(i, results[k: k + len(ts)])
-            k += len(ts)
+    sched = _Scheduler(ex, progress)
+    for i, plan in enumerate(plans):
+        sched.start(plan, lambda v, i=i: out.__setitem__(i, v))
+    sched.run()
     return out
 
 
