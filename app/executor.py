@@ -27,7 +27,6 @@ import logging
 import os
 import pickle
 import shutil
-import sys
 import tempfile
 import traceback
 import weakref
@@ -223,34 +222,50 @@ def _resolve(handle: Any) -> Any:
 
 
 def _one_thread() -> None:
-    """A worker uses one thread for torch / OpenMP / numba (the pool provides the parallelism)."""
-    for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS"):
-        os.environ[k] = "1"
-    if "torch" in sys.modules:
-        sys.modules["torch"].set_num_threads(1)
+    """A worker's set-up: one thread for torch / OpenMP / BLAS / numba (the pool provides the
+    parallelism) and the task modules (:mod:`app.pool_worker`; already there when forked)."""
+    from .pool_worker import one_thread
+
+    one_thread()
+
+
+def pool_context() -> Any:
+    """The process pool's start method: ``forkserver`` preloading :mod:`app.pool_worker` (and the main
+    module, as ``spawn`` would import it in every worker) where POSIX has it, else ``spawn``; never
+    ``fork`` of the parent, which may hold torch's and numba's threads."""
+    import multiprocessing as mp
+
+    if "forkserver" not in mp.get_all_start_methods():
+        return mp.get_context("spawn")
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(["__main__", "app.pool_worker"])  # once per process: before it starts
+    return ctx
 
 
 class ProcessExecutor(Executor):
-    """A pool of ``workers`` spawned local processes."""
+    """A pool of ``workers`` local processes, started at construction (they load the task modules while
+    the caller prepares its work) and kept for every :meth:`map`."""
 
     kind = "process"
+    prefetch = 1
 
     def __init__(self, workers: int | None = None) -> None:
         super().__init__(workers or os.cpu_count() or 1)
         self._dir = Path(tempfile.mkdtemp(prefix="wekf-shared-"))
         self._pool: Any = None
         self._cleanup = weakref.finalize(self, shutil.rmtree, self._dir, ignore_errors=True)  # also at exit
+        self._ensure_pool()
 
     def _ensure_pool(self) -> Any:
         from concurrent.futures import ProcessPoolExecutor
-        from multiprocessing import get_context
 
         if self._pool is None or getattr(self._pool, "_broken", False):
             if self._pool is not None:  # a worker died: a fresh pool (spilled objects stay on disk)
                 log.warning("process pool broken; starting a new one")
                 self._pool.shutdown(wait=False, cancel_futures=True)
-            self._pool = ProcessPoolExecutor(self.workers, mp_context=get_context("spawn"),
-                                             initializer=_one_thread)
+            self._pool = ProcessPoolExecutor(self.workers, mp_context=pool_context(), initializer=_one_thread)
+            for _ in range(self.workers):  # start every worker now, not at the first tasks
+                self._pool.submit(_one_thread)
         return self._pool
 
     def _put(self, obj: Any, label: str) -> Any:
@@ -320,6 +335,8 @@ class RayExecutor(Executor):
                          log_to_driver=False)
         super().__init__(int(ray.cluster_resources().get("CPU", 1)))
         self._remote = ray.remote(num_cpus=1, max_retries=0)(_ray_call)
+        warm = ray.remote(num_cpus=1, max_retries=0)(_one_thread)
+        self._warming = [warm.remote() for _ in range(self.workers)]  # the workers import while we prepare
 
     def _put(self, obj: Any, label: str) -> Any:
         return _RayRef(self._ray.put(obj), label)
@@ -345,6 +362,7 @@ class RayExecutor(Executor):
 
     def close(self) -> None:
         super().close()
+        self._warming.clear()
         if self._owned and self._ray.is_initialized():
             self._ray.shutdown()
 

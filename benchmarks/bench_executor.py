@@ -5,13 +5,17 @@ JSON must be byte-identical to the serial one).
 Run: ``nice -n 10 .venv/bin/python benchmarks/bench_executor.py [--duration S] [--seeds N]``. Prints the
 machine's CPU count and load average before and after (the machine may be shared: a busy machine lowers
 every parallel ratio), each executor's wall time and its speed-up over serial, and the CPU seconds it
-used with the CPUs it obtained (CPU / wall; the process pool's workers included, Ray's cannot be).
-Ray is skipped when not installed (``pip install -e '.[ray]'``).
+used with the CPUs it obtained (CPU / wall; the process pool's workers and its fork server included,
+Ray's cannot be). ``--spawn`` adds a row for the pool with spawned workers (each imports the task modules
+itself) instead of forked from the preloaded fork server. Ray is skipped when not installed
+(``pip install -e '.[ray]'``).
 """
 
 from __future__ import annotations
 
 import argparse
+import multiprocessing
+import multiprocessing.forkserver
 import os
 import resource
 import sys
@@ -20,6 +24,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+import app.executor  # noqa: E402
 from app.eval_tables import results_json  # noqa: E402
 from app.evaluate import Case, EvalConfig, evaluate, truth_displacements  # noqa: E402
 from app.executor import make_executor  # noqa: E402
@@ -49,10 +54,12 @@ def _cpu() -> float:
 
 def timed(kind: str, workers: int | None, test: list[Case], val: list[Case],
           cfg: EvalConfig) -> tuple[float, float, str]:
-    """(wall s, CPU s, JSON): pool / Ray start-up and shutdown included."""
+    """(wall s, CPU s, JSON): pool / Ray start-up and shutdown included; the fork server is stopped at
+    the end (it is started again by the next pool) so that its CPU and its workers' are counted."""
     t0, c0 = time.perf_counter(), _cpu()
     with make_executor(kind, workers) as ex:
         js = results_json(evaluate(test, val, cfg, progress=False, title="bench", executor=ex))
+    multiprocessing.forkserver._forkserver._stop()  # reaps it (no public API)
     return time.perf_counter() - t0, _cpu() - c0, js
 
 
@@ -60,6 +67,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=600.0, help="seconds per simulated drive (600)")
     ap.add_argument("--seeds", type=int, default=3, help="GNSS-noise seeds (3)")
+    ap.add_argument("--spawn", action="store_true", help="also the pool with spawned workers")
+    ap.add_argument("--no-ray", action="store_true", help="skip the Ray rows")
     a = ap.parse_args()
     test, val, cfg = suite(a.duration, a.seeds)
     n_tasks = len(cfg.r_scales) + len(test) * cfg.seeds * len(cfg.variants)
@@ -67,20 +76,28 @@ def main() -> None:
     print(f"CPUs {os.cpu_count()}, load average {load[0]:.2f} / {load[1]:.2f} (1 / 5 min); suite: "
           f"{len(test)} test + {len(val)} validation drives of {a.duration:g} s, {n_tasks} tasks")
     timed("serial", None, test[:1], val, EvalConfig(variants=("ekf",), seeds=1, outage_lengths=()))  # warm-up
-    runs = [("serial", None), ("process", 2)]
+    runs = [("serial", None), ("process", 2)] + [("spawn", 2)] * a.spawn
     try:
         import ray  # noqa: F401
 
-        runs += [("ray", 1), ("ray", 2)]
+        runs += [("ray", 1), ("ray", 2)] * (not a.no_ray)
     except ImportError:
         print("ray not installed: the Ray rows are skipped (pip install -e '.[ray]')")
     print("executor  workers    wall   speed-up   CPU s   CPUs obtained (CPU / wall)")
     t_serial, c_serial, ref = timed("serial", None, test, val, cfg)
     print(f"{'serial':>8s}  {1:7d} {t_serial:7.1f} s   1.00x  {c_serial:7.1f}   {c_serial / t_serial:.2f}")
     for kind, workers in runs[1:]:
-        t, c, js = timed(kind, workers, test, val, cfg)
+        if kind == "spawn":  # the pool as before the fork server: every worker imports for itself
+            forkserver = app.executor.pool_context
+            app.executor.pool_context = lambda: multiprocessing.get_context("spawn")
+            try:
+                t, c, js = timed("process", workers, test, val, cfg)
+            finally:
+                app.executor.pool_context = forkserver
+        else:
+            t, c, js = timed(kind, workers, test, val, cfg)
         same = "identical JSON" if js == ref else "JSON DIFFERS"
-        cpu = f"{c:7.1f}   {c / t:.2f}" if kind == "process" else "    n/a   n/a (Ray's workers: not ours)"
+        cpu = f"{c:7.1f}   {c / t:.2f}" if kind != "ray" else "    n/a   n/a (Ray's workers: not ours)"
         print(f"{kind:>8s}  {workers:7d} {t:7.1f} s   {t_serial / t:4.2f}x  {cpu}   {same}")
     print("(with the kernel's autogroup scheduling, a busy machine gives this session about the same CPU "
           "share whatever its process count: compare the CPUs obtained; idle, the pool can get 2)")
