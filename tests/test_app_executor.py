@@ -125,3 +125,64 @@ def test_local_ray_matches_serial_byte_for_byte(suite: tuple) -> None:
         assert ray.is_initialized()  # a Ray it did not start is left running
     finally:
         ray.shutdown()
+
+
+class _TwoWorkers(SerialExecutor):
+    """Two "workers" in this process: at most two tasks submitted, the oldest one finishes first; logs
+    every submission and completion (a deterministic stand-in for a pool of equal tasks)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.workers = 2
+        self.log: list[tuple[str, str]] = []
+
+    def _submit(self, task: Task) -> object:
+        self.log.append(("submit", task.name))
+        return super()._submit(task)
+
+    def _wait(self, pending: list) -> list:
+        done = super()._wait(pending)
+        self.log.append(("done", done[0].task.name))
+        return done
+
+
+def test_priority_orders_ready_tasks_and_results_stay_in_task_order() -> None:
+    ex = _TwoWorkers()
+    tasks = [Task(f"t{k}", _square_after, (), {"x": k, "wait_s": 0.0}, priority=p)
+             for k, p in enumerate((1.0, 5.0, 3.0, 5.0))]
+    assert ex.map(tasks) == [0, 1, 4, 9]
+    assert [n for what, n in ex.log if what == "submit"] == ["t1", "t3", "t2", "t0"]  # ties: task order
+
+
+def test_runs_without_wminet_start_beside_the_r_sweep(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The test runs that do not need the sweep's K are submitted while it runs, those that do only after
+    it; the result is the serial one, runs in the serial order."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    import app.evaluate as ev
+
+    def fake_run(case: Case, variant: str, cfg: EvalConfig, *, seed: int = 0, r_scale: float = 1.0,
+                 outages: object = (), keep_series: bool = False) -> ev.ScoredRun:
+        p = 1.0 + 0.1 * seed + (np.log10(r_scale) - 1.0) ** 2 + (variant == "ekf")
+        return ev.ScoredRun(variant, case.name, seed, r_scale, p, p, 100.0, 10, imu=case.imu_id)
+
+    monkeypatch.setattr(ev, "run_variant", fake_run)
+    monkeypatch.setattr(ev, "_filter_start", lambda case, cfg: 0.0)
+    monkeypatch.setattr(ev, "regnss", lambda rec, model, seed: rec)
+    rec = [SimpleNamespace(name=f"d{k}", truth=SimpleNamespace(t=np.array([0.0, 100.0 + k])))
+           for k in range(3)]
+    test, val = [Case(r, object(), "RL") for r in rec[:2]], [Case(rec[2], object(), "RL")]  # type: ignore
+    cfg = EvalConfig(variants=("ekf", "wekf-rel"), seeds=2, r_scales=(1.0, 10.0, 100.0), outage_lengths=())
+    ref = evaluate(test, val, cfg, progress=False, executor=SerialExecutor())
+    ex = _TwoWorkers()
+    res = evaluate(test, val, cfg, progress=False, executor=ex)
+    assert results_json(res) == results_json(ref) and res.chosen_r == {"wekf-rel": 10.0}
+    assert [(r.recording, r.seed, r.variant) for r in res.runs] == [
+        (c.name, s, v) for c in test for s in range(2) for v in ("ekf", "wekf-rel")]
+    last_sweep = max(i for i, (what, n) in enumerate(ex.log) if what == "done" and n.startswith("R sweep"))
+    before = [n for what, n in ex.log[:last_sweep] if what == "submit" and not n.startswith("R sweep")]
+    assert before and all(n.startswith("ekf on") for n in before)
+    assert sum(what == "submit" and n.startswith("wekf-rel on") for what, n in ex.log[last_sweep:]) == 4
+    assert ex.log[0][1].startswith("R sweep") and ex.log[1][1].startswith("R sweep")  # critical path first
