@@ -31,7 +31,7 @@ from .eval_tables import (
     summary,
 )
 from .evaluate import Case, EvalConfig, EvalResult, evaluation
-from .executor import Executor, Plan, SerialExecutor, Task, run_plans
+from .executor import Executor, Parallel, Plan, SerialExecutor, Task, _one_step, run_plans
 from .presets import PRESETS
 
 log = logging.getLogger(__name__)
@@ -162,12 +162,22 @@ def _imu_plans(make_cases: Callable[[str], tuple[Sequence[Case], Sequence[Case]]
     return plans
 
 
+#: The priority of a training and of a fold's noise fit: every run of the fold waits for them and they are
+#: much longer than a run, so they start first (among themselves in the order they were made).
+UPSTREAM = float("inf")
+
+
+def _train_tasks(ex: Executor, train_sets: Sequence[tuple[str, Sequence[Recording]]],
+                 train_network: Callable[[list[Recording]], Any]) -> list[Task]:
+    return [Task(f"train a network on {'/'.join(r.name for r in recs)} ({what})", tasks.train_network,
+                 tuple(ex.share(r) for r in recs), {"train": train_network}, priority=UPSTREAM)
+            for what, recs in train_sets]
+
+
 def train_networks(ex: Executor, train_sets: Sequence[tuple[str, Sequence[Recording]]],
                    train_network: Callable[[list[Recording]], Any], progress: bool = False) -> list[Any]:
     """One network per ``(what, recordings)``, each training one task on ``ex``, side by side."""
-    return ex.map([Task(f"train a network on {'/'.join(r.name for r in recs)} ({what})", tasks.train_network,
-                        tuple(ex.share(r) for r in recs), {"train": train_network})
-                   for what, recs in train_sets], desc="trainings", progress=progress)
+    return ex.map(_train_tasks(ex, train_sets, train_network), desc="trainings", progress=progress)
 
 
 def run_loto(
@@ -185,36 +195,40 @@ def run_loto(
     ``fit`` (the validation network, R chosen on ``val``) and on its ``train`` trials (the tested
     network; both only when a WMINet variant is evaluated, each reused for every IMU, seed and
     variant), the noise tuning :func:`fold_tracker_options` on ``train``, then every IMU on the test
-    trial. ``make_case(recording, network or None, imu)``. Every fold's trainings and noise fits are
-    tasks on ``executor`` (default serial) side by side; then every fold's evaluation, side by side.
+    trial. ``make_case(recording, network or None, imu)``. Every fold is a plan on ``executor`` (default
+    serial), all side by side: its trainings and noise fits are tasks, and its evaluation starts as soon
+    as they are done, whatever the other folds' state.
     """
-    wminet = any(PRESETS[v].wminet for v in cfg.variants)
     ex = executor or SerialExecutor()
     folds = loto_folds(list(trials))
-    nets: list[Any] = [None] * (2 * len(folds))
-    if wminet:
-        nets = train_networks(ex, [(f"fold {f.test}: {what}", fold_only(trials, names, f)) for f in folds
-                                   for what, names in (("validation network", f.fit), ("tested", f.train))],
-                              train_network, progress)
-    fits = ex.map([Task(f"noise fit of fold {f.test} ({imu})", tasks.fold_options,
-                        tuple(ex.share(r) for r in fold_only(trials, f.train, f)),
-                        {"imu": imu, "cfg": cfg, "fit": fold_tracker_options})
-                   for f in folds for imu in imus], desc="fold fits", progress=progress and cfg.fit_noise)
+    plans = [_fold_plan(trials, f, cfg, imus, ex, train_network, make_case, title) for f in folds]
+    return [part for parts in run_plans(ex, plans, progress) for part in parts]
+
+
+def _fold_plan(trials: Mapping[str, Recording], fold: Fold, cfg: EvalConfig, imus: Sequence[str],
+               ex: Executor, train_network: Callable[[list[Recording]], Any],
+               make_case: Callable[[Recording, Any, str], Case], title: str) -> Plan:
+    """One fold of :func:`run_loto`: its trainings and noise fits side by side, then its evaluations."""
+    wminet = any(PRESETS[v].wminet for v in cfg.variants)
+    trains = _train_tasks(ex, [(f"fold {fold.test}: {what}", fold_only(trials, names, fold))
+                               for what, names in (("validation network", fold.fit), ("tested", fold.train))],
+                          train_network) if wminet else []
+    fits = [Task(f"noise fit of fold {fold.test} ({imu})", tasks.fold_options,
+                 tuple(ex.share(r) for r in fold_only(trials, fold.train, fold)),
+                 {"imu": imu, "cfg": cfg, "fit": fold_tracker_options}, priority=UPSTREAM) for imu in imus]
+    nets, options = yield Parallel([_one_step("trainings", trains), _one_step("fold fits", fits)])
+    m_val, m_fin = nets if wminet else (None, None)
+
+    def cases(imu: str) -> tuple[list, list]:
+        return ([make_case(trials[fold.test], m_fin, imu)],
+                [make_case(trials[n], m_val, imu) for n in fold.val])
+
     plans: list[Plan] = []
-    for i, fold in enumerate(folds):
-        m_val, m_fin = nets[2 * i], nets[2 * i + 1]
-
-        def cases(imu: str, fold: Fold = fold, m_val: Any = m_val, m_fin: Any = m_fin) -> tuple[list, list]:
-            return ([make_case(trials[fold.test], m_fin, imu)],
-                    [make_case(trials[n], m_val, imu) for n in fold.val])
-
-        for j, imu in enumerate(imus):
-            fcfg = replace(cfg, tracker_options=fits[i * len(imus) + j])
-            t = (f"{title}: test {fold.test} (trained on {'/'.join(fold.train)}, R chosen on "
-                 f"{'/'.join(fold.val)})")
-            plans += _imu_plans(cases, [imu], fcfg, ex, None, t)
-    results = iter(run_plans(ex, plans, progress))  # every fold's evaluation side by side
-    return [StudyPart(imu, next(results), fold) for fold in folds for imu in imus]
+    for imu, opts in zip(imus, options, strict=True):
+        t = f"{title}: test {fold.test} (trained on {'/'.join(fold.train)}, R chosen on {'/'.join(fold.val)})"
+        plans += _imu_plans(cases, [imu], replace(cfg, tracker_options=opts), ex, None, t)
+    results = yield Parallel(plans)
+    return [StudyPart(imu, res, fold) for imu, res in zip(imus, results, strict=True)]
 
 
 def study_summary(study: Study) -> dict[str, Any]:
