@@ -1,12 +1,16 @@
 """Executors: run independent tasks serially, on a local process pool, or on Ray, behind one interface.
 
-The evaluation (:mod:`app.evaluate`, :mod:`app.study`) is a list of :class:`Task` s, each a pure function of
-picklable inputs; :meth:`Executor.map` runs them in any order and returns their results **in task
-order**, so whatever the engine and the completion order, the merged result is the serial one.
+The evaluation (:mod:`app.evaluate`, :mod:`app.study`) is a set of *plans* (:data:`Plan`): generators
+that yield steps of :class:`Task` s, each a pure function of picklable inputs, or :class:`Parallel`
+sub-plans. :func:`run_plans` runs them as a dependency graph: a step's tasks become ready when the plan
+reaches it, however far the others are, ready tasks start by :attr:`Task.priority` (critical path, then
+longest first) and every step gets its results back **in task order**, so whatever the engine and the
+completion order, the merged result is the serial one. :meth:`Executor.map` is a one-step plan.
 
 - ``serial``: in this process, one after another (what tests monkeypatch; no pickling).
-- ``process``: a local pool of ``spawn`` ed processes (never ``fork``: the parent holds torch's and numba's
-  threads). A worker sets torch / OpenMP threads to 1.
+- ``process``: a local pool, started with the executor, of processes forked from a fork server that
+  preloaded the task modules (:mod:`app.pool_worker`; never ``fork`` of the parent, which may hold torch's
+  and numba's threads; ``spawn`` where there is no fork server). A worker uses one torch / OpenMP thread.
 - ``ray``: Ray tasks (``pip install -e '.[ray]'``): a local Ray with ``workers`` CPUs, or the cluster at
   ``address``.
 

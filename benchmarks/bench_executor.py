@@ -46,21 +46,35 @@ def suite(duration: float, seeds: int) -> tuple[list[Case], list[Case], EvalConf
     return cases[:3], cases[3:], cfg
 
 
-def _cpu() -> float:
-    """CPU seconds of this process and its reaped children (the process pool's workers; not Ray's)."""
+def _cpu() -> tuple[float, float]:
+    """CPU seconds of this process, and of its reaped children (the process pool's workers and fork
+    server; not Ray's)."""
     me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
-    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+    return me.ru_utime + me.ru_stime, kids.ru_utime + kids.ru_stime
+
+
+def _forkserver_own_cpu() -> float:
+    """CPU seconds of the fork server itself (its preload), without its workers; 0 when none runs."""
+    pid = multiprocessing.forkserver._forkserver._forkserver_pid
+    if pid is None:
+        return 0.0
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime + stime
 
 
 def timed(kind: str, workers: int | None, test: list[Case], val: list[Case],
-          cfg: EvalConfig) -> tuple[float, float, str]:
-    """(wall s, CPU s, JSON): pool / Ray start-up and shutdown included; the fork server is stopped at
-    the end (it is started again by the next pool) so that its CPU and its workers' are counted."""
-    t0, c0 = time.perf_counter(), _cpu()
+          cfg: EvalConfig) -> tuple[float, float, str, str]:
+    """(wall s, CPU s, JSON, where the CPU went): pool / Ray start-up and shutdown included; the fork
+    server is stopped at the end (the next pool starts it again) so that its CPU and its workers' count."""
+    t0, (p0, k0) = time.perf_counter(), _cpu()
     with make_executor(kind, workers) as ex:
         js = results_json(evaluate(test, val, cfg, progress=False, title="bench", executor=ex))
+    fs = _forkserver_own_cpu()
     multiprocessing.forkserver._forkserver._stop()  # reaps it (no public API)
-    return time.perf_counter() - t0, _cpu() - c0, js
+    wall, (p1, k1) = time.perf_counter() - t0, _cpu()
+    split = f"this process {p1 - p0:.1f}" + (f", fork server {fs:.1f}" if fs else "") + \
+        (f", workers {k1 - k0 - fs:.1f}" if k1 > k0 else "")
+    return wall, p1 - p0 + k1 - k0, js, split
 
 
 def main() -> None:
@@ -84,20 +98,21 @@ def main() -> None:
     except ImportError:
         print("ray not installed: the Ray rows are skipped (pip install -e '.[ray]')")
     print("executor  workers    wall   speed-up   CPU s   CPUs obtained (CPU / wall)")
-    t_serial, c_serial, ref = timed("serial", None, test, val, cfg)
+    t_serial, c_serial, ref, _ = timed("serial", None, test, val, cfg)
     print(f"{'serial':>8s}  {1:7d} {t_serial:7.1f} s   1.00x  {c_serial:7.1f}   {c_serial / t_serial:.2f}")
     for kind, workers in runs[1:]:
         if kind == "spawn":  # the pool as before the fork server: every worker imports for itself
             forkserver = app.executor.pool_context
             app.executor.pool_context = lambda: multiprocessing.get_context("spawn")
             try:
-                t, c, js = timed("process", workers, test, val, cfg)
+                t, c, js, split = timed("process", workers, test, val, cfg)
             finally:
                 app.executor.pool_context = forkserver
         else:
-            t, c, js = timed(kind, workers, test, val, cfg)
+            t, c, js, split = timed(kind, workers, test, val, cfg)
         same = "identical JSON" if js == ref else "JSON DIFFERS"
-        cpu = f"{c:7.1f}   {c / t:.2f}" if kind != "ray" else "    n/a   n/a (Ray's workers: not ours)"
+        cpu = (f"{c:7.1f}   {c / t:.2f}   ({split})" if kind != "ray"
+               else "    n/a   n/a (Ray's workers: not ours)")
         print(f"{kind:>8s}  {workers:7d} {t:7.1f} s   {t_serial / t:4.2f}x  {cpu}   {same}")
     print("(with the kernel's autogroup scheduling, a busy machine gives this session about the same CPU "
           "share whatever its process count: compare the CPUs obtained; idle, the pool can get 2)")
