@@ -53,7 +53,7 @@ from recordings.gnss_model import GnssErrorModel, apply_gnss_model
 from recordings.model import GroundTruth, Recording
 from recordings.ops import interp_vector, path_length
 
-from .executor import Executor, Parallel, Plan, SerialExecutor, Task, _one_step, run_plans
+from .executor import Executor, Parallel, Plan, SerialExecutor, Task, one_step, run_plans
 from .presets import PRESETS
 
 log = logging.getLogger(__name__)
@@ -595,7 +595,7 @@ def evaluation(
     early = [r for r in order if not PRESETS[r[2]].wminet]
     (chosen, sweep, late_runs), early_runs = yield Parallel([
         _swept_tests(val_cases, test_cases, cfg, ex, late),
-        _one_step("evaluate", _test_tasks(test_cases, cfg, ex, early, {}))])
+        one_step("evaluate", _test_tasks(test_cases, cfg, ex, early, {}))])
     got = dict(zip(late, late_runs, strict=True)) | dict(zip(early, early_runs, strict=True))
     runs = [got[r] for r in order]  # the serial order, whatever ran first
     return EvalResult(cfg, runs, sweep, chosen, test_names, val_names, title, notes)

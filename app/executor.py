@@ -117,7 +117,7 @@ class Executor:
 
     def map(self, tasks: Sequence[Task], *, desc: str = "tasks", progress: bool = False) -> list[Any]:
         """Every task's result, in task order. A failing task is retried once, then :class:`TaskFailed`."""
-        return run_plans(self, [_one_step(desc, list(tasks))], progress)[0]
+        return run_plans(self, [one_step(desc, list(tasks))], progress)[0]
 
     def close(self) -> None:
         self._shared.clear()
@@ -401,7 +401,8 @@ class Parallel:
 Plan = Generator[Any, Any, Any]
 
 
-def _one_step(desc: str, tasks: list[Task]) -> Plan:
+def one_step(desc: str, tasks: list[Task]) -> Plan:
+    """A plan of one step, ``tasks``; returns their results (for :class:`Parallel`)."""
     results = yield desc, tasks
     return results
 

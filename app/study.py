@@ -31,7 +31,7 @@ from .eval_tables import (
     summary,
 )
 from .evaluate import Case, EvalConfig, EvalResult, evaluation
-from .executor import Executor, Parallel, Plan, SerialExecutor, Task, _one_step, run_plans
+from .executor import Executor, Parallel, Plan, SerialExecutor, Task, one_step, run_plans
 from .presets import PRESETS
 
 log = logging.getLogger(__name__)
@@ -216,7 +216,7 @@ def _fold_plan(trials: Mapping[str, Recording], fold: Fold, cfg: EvalConfig, imu
     fits = [Task(f"noise fit of fold {fold.test} ({imu})", tasks.fold_options,
                  tuple(ex.share(r) for r in fold_only(trials, fold.train, fold)),
                  {"imu": imu, "cfg": cfg, "fit": fold_tracker_options}, priority=UPSTREAM) for imu in imus]
-    nets, options = yield Parallel([_one_step("trainings", trains), _one_step("fold fits", fits)])
+    nets, options = yield Parallel([one_step("trainings", trains), one_step("fold fits", fits)])
     m_val, m_fin = nets if wminet else (None, None)
 
     def cases(imu: str) -> tuple[list, list]:
