@@ -426,8 +426,7 @@ class _Scheduler:
             self.bar.set_description(" + ".join(self.descs), refresh=False)
         heapq.heappush(self.ready, (-float(task.priority), self.seq, task, done))
         self.seq += 1
-        self.bar.total += 1
-        self.bar.refresh()
+        self.bar.total += 1  # shown at the next update
 
     def run(self) -> None:
         ex, limit = self.ex, self.ex.workers + self.ex.prefetch
