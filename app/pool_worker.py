@@ -3,8 +3,9 @@
 The pool's workers are forked from a fork server (``multiprocessing``'s ``forkserver``: a fresh, single
 -threaded process, never the parent, which may hold torch's, OpenMP's and numba's threads). The server
 imports this module once, and every worker forked from it inherits the result instead of paying for it
-itself: the task modules (numpy, scipy, the filter and evaluation code) and one thread per worker for
-torch / OpenMP / BLAS / numba (the pool provides the parallelism; set before any of them is imported).
+itself: the task modules (numpy, scipy, numba, the filter and evaluation code, the modules a run imports
+on first use included; not torch, which only a training imports) and one thread per worker for torch /
+OpenMP / BLAS / numba (the pool provides the parallelism; set before any of them is imported here).
 Where there is no fork server (not POSIX), spawned workers import it themselves.
 """
 
@@ -26,4 +27,6 @@ def one_thread() -> None:
 
 
 one_thread()
-from . import tasks  # noqa: E402, F401
+from filters import tracker  # noqa: E402, F401  (what app.evaluate.run_variant imports on first use)
+
+from . import scoring, tasks  # noqa: E402, F401
