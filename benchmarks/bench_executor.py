@@ -7,8 +7,9 @@ machine's CPU count and load average before and after (the machine may be shared
 every parallel ratio), each executor's wall time and its speed-up over serial, and the CPU seconds it
 used with the CPUs it obtained (CPU / wall; the process pool's workers and its fork server included,
 Ray's cannot be). ``--spawn`` adds a row for the pool with spawned workers (each imports the task modules
-itself) instead of forked from the preloaded fork server. Ray is skipped when not installed
-(``pip install -e '.[ray]'``).
+itself) instead of forked from the preloaded fork server, ``--one-worker`` a pool of one worker (its CPU
+over serial's is what a worker process costs, with no second worker competing). Ray is skipped when not
+installed (``pip install -e '.[ray]'``).
 """
 
 from __future__ import annotations
@@ -82,6 +83,8 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=600.0, help="seconds per simulated drive (600)")
     ap.add_argument("--seeds", type=int, default=3, help="GNSS-noise seeds (3)")
     ap.add_argument("--spawn", action="store_true", help="also the pool with spawned workers")
+    ap.add_argument("--one-worker", action="store_true",
+                    help="also the pool of one worker (its CPU over serial's: the cost of a worker process)")
     ap.add_argument("--no-ray", action="store_true", help="skip the Ray rows")
     a = ap.parse_args()
     test, val, cfg = suite(a.duration, a.seeds)
@@ -90,7 +93,7 @@ def main() -> None:
     print(f"CPUs {os.cpu_count()}, load average {load[0]:.2f} / {load[1]:.2f} (1 / 5 min); suite: "
           f"{len(test)} test + {len(val)} validation drives of {a.duration:g} s, {n_tasks} tasks")
     timed("serial", None, test[:1], val, EvalConfig(variants=("ekf",), seeds=1, outage_lengths=()))  # warm-up
-    runs = [("serial", None), ("process", 2)] + [("spawn", 2)] * a.spawn
+    runs = [("serial", None), ("process", 2)] + [("spawn", 2)] * a.spawn + [("process", 1)] * a.one_worker
     try:
         import ray  # noqa: F401
 
