@@ -323,6 +323,7 @@ class RayExecutor(Executor):
     (an already initialized Ray is used as it is, and left running)."""
 
     kind = "ray"
+    prefetch = 1
 
     def __init__(self, workers: int | None = None, address: str | None = None) -> None:
         try:
