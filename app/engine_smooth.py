@@ -6,12 +6,17 @@ touches filter state or logs to Rerun, :mod:`app.engine`), reached through an en
 1. capture (engine thread, between steps): per run a frozen view of the Tracker's smoother store
    (:meth:`filters.smoother_store.SmootherStore.frozen`: the storage chunks shared, no copy, while the
    replay keeps marking epochs after them), its filtered history and IMU geometry, and the engine's
-   generation and time;
-2. smoothing (a background thread): :func:`filters.smoother.smooth_history` run by run, the progress
-   published after each run (the backward pass is compiled ``nogil``; building the history rows is
-   Python and shares the interpreter with the engine thread, which keeps stepping);
+   generation and time; for a run whose heading was aligned from GNSS, what the hindsight second
+   pass needs (:func:`filters.smoother_align.hindsight_inputs`: the recording, the configuration with
+   the heading given, the switch changes, the time; no filter state);
+2. smoothing (a background thread): run by run, the second pass from the start and its backward pass
+   (:func:`filters.smoother_align.smooth_hindsight`), else :func:`filters.smoother.smooth_history`
+   over the frozen store; the progress published after each run (the backward pass is compiled
+   ``nogil``; the second pass and the history rows are Python and share the interpreter with the
+   engine thread, which keeps stepping, more slowly meanwhile);
 3. publish (engine thread): if the engine's generation is still the job's, the smoothed tracks are
-   logged through :func:`app.smooth_log.log_smoothed` (the entities of ``wekf replay --smooth``) and
+   logged through :func:`app.smooth_log.log_smoothed` (the entities of ``wekf replay --smooth``, with
+   the press's number: a later press replaces the tracks of an earlier one) and
    handed to ``on_result`` (the panel draws them); a backward seek or a restart since the capture
    started a new generation whose filter states differ: the job is dropped (its snapshot may even share
    storage chunks that the restored store has since rewritten) and says so.
@@ -31,6 +36,8 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 from filters.smoother import smooth_history
+from filters.smoother_align import hindsight_inputs, smooth_hindsight
+from filters.tracker import Tracker
 
 log = logging.getLogger(__name__)
 
@@ -75,7 +82,8 @@ class SmoothJob:
 
     generation: int
     t: float
-    inputs: dict[str, tuple[Any, Any, Any]]  # run -> (frozen store, filtered History, ImuGeometry)
+    # run -> (frozen store, filtered History, ImuGeometry, the hindsight second pass's inputs or None)
+    inputs: dict[str, tuple[Any, Any, Any, Any]]
     smoothed: dict[str, Any] = field(default_factory=dict)
     done: threading.Event = field(default_factory=threading.Event)
     t_wall: float = field(default_factory=time.perf_counter)
@@ -115,6 +123,7 @@ class LiveSmoother:
         self.progress = SmoothProgress()
         self.job: SmoothJob | None = None
         self._finished = threading.Event()  # set when the newest job ended (done, dropped or failed)
+        self._presses: dict[int, int] = {}  # generation -> jobs logged into its recording (app.smooth_log)
         self._finished.set()
 
     def _set(self, **kw: Any) -> None:
@@ -149,7 +158,7 @@ class LiveSmoother:
     def _capture(self, eng: Any) -> None:
         inputs = {}
         for name, trk in eng.trackers().items():
-            inputs[name] = (trk.smoother_store.frozen(), trk.history, trk.geom)
+            inputs[name] = (trk.smoother_store.frozen(), trk.history, trk.geom, hindsight_inputs(trk))
         job = SmoothJob(generation=eng.status.generation, t=eng.t, inputs=inputs)
         self.job = job
         self._set(state="smoothing", generation=job.generation, t=job.t, runs_done=0, epochs=0)
@@ -163,8 +172,11 @@ class LiveSmoother:
             if eng.rr_stream is not None:
                 from .smooth_log import log_smoothed
 
+                press = self._presses.get(job.generation, 0)
                 for i, (name, h) in enumerate(job.smoothed.items()):
-                    log_smoothed(eng.rr_stream, eng.recording, name, i, h.t, h.p_n, h.P_pp, eng.config.layout)
+                    log_smoothed(eng.rr_stream, eng.recording, name, i, h.t, h.p_n, h.P_pp, eng.config.layout,
+                                 press=press)
+                self._presses[job.generation] = press + 1
             if self.on_result is not None:
                 self.on_result(job.generation, job.smoothed)
             self._set(state="done", seconds=time.perf_counter() - job.t_wall)
@@ -184,11 +196,12 @@ class LiveSmoother:
 
         try:
             epochs = 0
-            for i, (name, (store, hist, geom)) in enumerate(job.inputs.items()):
+            for i, (name, (store, hist, geom, hind)) in enumerate(job.inputs.items()):
                 if self.engine.status.generation != job.generation:
                     break  # dropped at publish: no point smoothing the rest
-                job.smoothed[name] = smooth_history(store, hist, geom)
-                epochs += len(hist.t)
+                h = None if hind is None else smooth_hindsight(hind, Tracker)  # None: it diverged
+                job.smoothed[name] = smooth_history(store, hist, geom) if h is None else h
+                epochs += len(job.smoothed[name].t)
                 self._set(runs_done=i + 1, epochs=epochs)
         except Exception as e:
             log.exception("smoothing failed")

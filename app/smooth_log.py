@@ -46,10 +46,22 @@ def horizontal_error(recording: Recording, t: np.ndarray, p_n: np.ndarray) -> tu
     return tt, np.hypot(e[:, 0], e[:, 1])
 
 
+def press_error_path(run: str, press: int) -> str:
+    """The smoothed error series of ``wekf serve``'s press number ``press`` (0, 1, ...): a time series
+    cannot be overwritten in Rerun (a range query returns every row), so each press has its own series
+    and the one before is hidden."""
+    return f"{smoothed_error(run)}/{press}"
+
+
 def log_smoothed(rr_stream: Any, recording: Recording, run: str, index: int, t: np.ndarray, p_n: np.ndarray,
-                 P_pp: np.ndarray, layout: LayoutConfig | None = None) -> None:
+                 P_pp: np.ndarray, layout: LayoutConfig | None = None, press: int | None = None) -> None:
     """Log one run's smoothed history (``t`` (N,), ``p_n`` (N, 3), ``P_pp`` (N, 3, 3)): styles, track,
-    map track, covariance ellipses and error series (see the module doc)."""
+    map track, covariance ellipses and error series (see the module doc).
+
+    ``press`` (``wekf serve``'s "smooth so far", counted per recording from 0): the tracks are logged
+    as one static row each (a new press replaces the previous one whole), the ellipses at the start
+    of their ``1 / cov_rate_hz`` bucket (every press logs the same times, and latest-at shows the
+    newest row), the error series at :func:`press_error_path` with the previous press's hidden."""
     import rerun as rr
 
     cfg = layout or LayoutConfig()
@@ -58,11 +70,17 @@ def log_smoothed(rr_stream: Any, recording: Recording, run: str, index: int, t: 
         return
     c = smoothed_color(index)
     geo = recording.origin is not None
-    rr_stream.log(smoothed_track(run), rr.LineStrips3D.from_fields(colors=[c], radii=[0.05]), static=True)
+    live = press is not None
+    err_path = smoothed_error(run) if press is None else press_error_path(run, press)
+    if not live:
+        rr_stream.log(smoothed_track(run), rr.LineStrips3D.from_fields(colors=[c], radii=[0.05]), static=True)
     rr_stream.log(smoothed_cov(run), rr.LineStrips3D.from_fields(colors=[c], radii=[0.02]), static=True)
-    rr_stream.log(smoothed_error(run), rr.SeriesLines(names=[f"{run} smoothed horizontal error [m]"],
-                                                      colors=[c]), static=True)
-    if geo:
+    rr_stream.log(err_path, rr.SeriesLines(names=[f"{run} smoothed horizontal error [m]"], colors=[c]),
+                  static=True)
+    if press:
+        rr_stream.log(press_error_path(run, press - 1), rr.SeriesLines.from_fields(visible_series=[False]),
+                      static=True)
+    if geo and not live:
         rr_stream.log(map_smoothed(run), rr.GeoLineStrings.from_fields(colors=[c], radii=[2.0]), static=True)
 
     def send(path: str, times: np.ndarray, columns: Any) -> None:
@@ -76,14 +94,25 @@ def log_smoothed(rr_stream: Any, recording: Recording, run: str, index: int, t: 
     pts = p2[idx]
     ones = np.ones(len(ends), dtype=np.int64)
     strip_t, geo_t = _list_types()
-    send(smoothed_track(run), t[ends - 1],
-         rr.LineStrips3D.columns(strips=_list_array(pts, offsets, strip_t, np.float32)).partition(ones))
     if geo:
         o = recording.origin
         assert o is not None
         lat, lon, _ = enu_to_geodetic(pts, o.lat_deg, o.lon_deg, o.h_m)
-        ll = _list_array(np.stack([lat, lon], axis=-1), offsets, geo_t, np.float64)
-        send(map_smoothed(run), t[ends - 1], rr.GeoLineStrings.columns(line_strings=ll).partition(ones))
+        ll = np.stack([lat, lon], axis=-1)
+    if live:  # the whole track, static: the next press overwrites it
+        pieces = np.split(pts, offsets[1:-1])
+        rr_stream.log(smoothed_track(run), rr.LineStrips3D(pieces, colors=[c], radii=[0.05]), static=True)
+        if geo:
+            strings = np.split(ll, offsets[1:-1])
+            rr_stream.log(map_smoothed(run), rr.GeoLineStrings(lat_lon=strings, colors=[c], radii=[2.0]),
+                          static=True)
+    else:
+        send(smoothed_track(run), t[ends - 1],
+             rr.LineStrips3D.columns(strips=_list_array(pts, offsets, strip_t, np.float32)).partition(ones))
+        if geo:
+            send(map_smoothed(run), t[ends - 1],
+                 rr.GeoLineStrings.columns(line_strings=_list_array(ll, offsets, geo_t, np.float64)
+                                           ).partition(ones))
     # covariance ellipses
     sel = decimate_times(t, cfg.cov_rate_hz, -np.inf)
     if sel.size:
@@ -93,12 +122,13 @@ def log_smoothed(rr_stream: Any, recording: Recording, run: str, index: int, t: 
         e3 = np.zeros((m * k, 3), dtype=np.float32)
         e3[:, :2] = e2.reshape(-1, 2)
         strips = _list_array(e3, np.arange(m + 1) * k, strip_t, np.float32)
-        send(smoothed_cov(run), t[sel],
+        t_ell = np.floor(t[sel] * cfg.cov_rate_hz) / cfg.cov_rate_hz if live else t[sel]
+        send(smoothed_cov(run), t_ell,
              rr.LineStrips3D.columns(strips=strips).partition(np.ones(m, np.int64)))
     # error against ground truth
     et, err = horizontal_error(recording, t, np.asarray(p_n, dtype=float))
     if et.size:
-        send(smoothed_error(run), et, rr.Scalars.columns(scalars=err))
+        send(err_path, et, rr.Scalars.columns(scalars=err))
 
 
 def log_smoothed_runs(rr_stream: Any, recording: Recording, trackers: dict[str, Any],

@@ -198,6 +198,20 @@ def rigid_fit_2d(Q: np.ndarray, Pf: np.ndarray, sigma: float) -> PathFit | None:
     return PathFit(delta, qm, pm, sigma**2 / len(Q), sigma**2 / spread2)
 
 
+@dataclass(frozen=True)
+class AlignmentFit:
+    """What a GNSS heading alignment computed (exposed for offline use; the filter does not read it):
+    the rotation ``delta`` about the vertical (``R3``) and translation ``T`` that map the dead-reckoned
+    path onto the fixes (``p = R3 q + T``), the fit's 1-sigma of ``delta``, when it was accepted and
+    how many fixes it kept."""
+
+    t: float
+    delta: float
+    sigma: float
+    T: np.ndarray
+    n_fixes: int
+
+
 @dataclass
 class HeadingSnapshot:
     """Everything :class:`HeadingAligner` changes as the filter runs."""
@@ -222,6 +236,8 @@ class HeadingSnapshot:
     ref_pairs: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=list)
     ref_moving: int = 0  # how many of them were taken while driving
     fit: PathFit | None = None
+    # what the first GNSS heading alignment computed (kept for offline smoothing, filters.smoother_align)
+    first: AlignmentFit | None = None
 
     def copy(self) -> HeadingSnapshot:
         return replace(self, pairs=list(self.pairs), rejected=list(self.rejected),
@@ -259,7 +275,7 @@ class HeadingAligner:
     def begin(self, t: float) -> None:
         """The heading is unknown from ``t`` on: collect fixes for the fit."""
         self.s = replace(HeadingSnapshot(), aligning=True, t_align_begin=t, t_aligned=self.s.t_aligned,
-                         rejected=self.s.rejected)
+                         rejected=self.s.rejected, first=self.s.first)
 
     def known(self, t: float) -> None:
         """The heading is known at the start (given or from truth)."""
@@ -441,8 +457,9 @@ class HeadingAligner:
         P[V.start:V.start + 2, V.start:V.start + 2] += np.eye(2) * (sigma * speed) ** 2
         ekf.reset(0.5 * (P + P.T), "GNSS heading alignment", t, x=x_new)
         t_aligned = self.s.t_aligned
+        first = self.s.first or AlignmentFit(t, delta, sigma, T.copy(), n_keep)
         self.s = replace(HeadingSnapshot(), t_aligned=t if t_aligned is None else t_aligned,
-                         rejected=self.s.rejected)
+                         rejected=self.s.rejected, first=first)
         dof = 2 * n_keep - 3
         used = f"{n_keep} of {len(Q)} fixes, {baseline:.0f} m driven, chi2/dof {fit_chi2 / dof:.2f}"
         return Event(t, f"heading aligned from GNSS: rotated {math.degrees(delta):.1f} deg, "

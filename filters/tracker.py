@@ -52,6 +52,7 @@ from filters.mechanization import MechanizationSettings
 from filters.odometry import OdometryYaw
 from filters.small import dcm1
 from filters.smoother import smooth_history
+from filters.smoother_align import hindsight_inputs, smooth_hindsight
 from filters.smoother_store import SmootherStore, StoreSnapshot
 from filters.state import NominalState
 from filters.wheel_epoch import OtherStreams, odometry_pair, other_streams, other_wheels, stacked_update
@@ -81,6 +82,7 @@ class TrackerState:
     switches: dict[str, Any] = field(default_factory=dict)
     in_outage: bool = False
     rejects: dict[str, int] = field(default_factory=dict)  # consecutive gate rejections per kind
+    changes: list[tuple[float, str, Any]] = field(default_factory=list)  # switch changes (t, name, value)
 
 
 @dataclass
@@ -283,6 +285,11 @@ class Tracker:
         return dry.heading.t_aligned if dry.heading.t_aligned is not None else math.inf
 
     @property
+    def switch_changes(self) -> tuple[tuple[float, str, Any], ...]:
+        """Every switch change so far: (time, name, new value)."""
+        return tuple(self._s.changes)
+
+    @property
     def finished(self) -> bool:
         return self._s.i_imu >= len(self.imu)
 
@@ -313,6 +320,7 @@ class Tracker:
                 self._build_schedule()
         if old != value:
             self.events.append(Event(self._s.t, f"switch {name}: {old} -> {value}"))
+            self._s.changes.append((self._s.t, name, value))
 
     def advance_to(self, t: float) -> None:
         """Process every IMU sample and update epoch with time <= ``t``."""
@@ -429,12 +437,15 @@ class Tracker:
             self._hist_cache = History(**self._hist.slice(0, len(self._hist)))
         return self._hist_cache
 
-    def smoothed_history(self) -> History:
+    def smoothed_history(self, through_alignment: bool = True) -> History:
         """The RTS-smoothed history of the epochs so far (:func:`filters.smoother.smooth_history`; needs
-        ``TrackerConfig.store_smoother``)."""
+        ``TrackerConfig.store_smoother``). After a GNSS heading alignment, ``through_alignment`` smooths
+        a hindsight second pass that knows the heading from the start (:mod:`filters.smoother_align`)."""
         if self.smoother_store is None:
             raise ValueError("smoothing needs TrackerConfig(store_smoother=True) (nothing was recorded)")
-        return smooth_history(self.smoother_store, self.history, self.geom)
+        inputs = hindsight_inputs(self) if through_alignment else None
+        h = None if inputs is None else smooth_hindsight(inputs, type(self))  # None: it diverged
+        return smooth_history(self.smoother_store, self.history, self.geom) if h is None else h
 
     @property
     def n_epochs(self) -> int:

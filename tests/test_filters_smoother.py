@@ -217,13 +217,18 @@ def test_float32_storage_matches_float64(monkeypatch):
     assert np.abs(a.P_pp - b.P_pp).max() < 1e-4 * np.abs(b.P_pp).max()
 
 
-def test_heading_alignment_breaks_the_chain_and_keeps_the_aligning_rows():
-    """heading='gnss': while aligning the history skips the wheel epochs (their updates fall between two
-    recorded epochs: no single link) and the alignment re-initializes the filter; the aligning rows are
-    the filtered ones, the rest is smoothed, everything finite."""
+def _span_rms(rec, h, a: float, b: float) -> float:
+    k = (h.t >= a) & (h.t < b)
+    return prmse(interp_positions(rec.truth.t, rec.truth.p_n, h.t[k]), h.p_n[k])
+
+
+def test_first_pass_alone_keeps_the_aligning_rows():
+    """heading='gnss', the first pass alone (``through_alignment=False``): while aligning the history
+    skips the wheel epochs and the alignment re-initializes the filter; the aligning rows are the
+    filtered ones, the rest is smoothed, everything finite."""
     rec, cfg = _sim(4, 60.0, ("RL", "RR"), heading="gnss", wheel_speed=True, nhc=True, store_smoother=True)
     trk = Tracker(rec, cfg).run()
-    h, hs = trk.history, trk.smoothed_history()
+    h, hs = trk.history, trk.smoothed_history(through_alignment=False)
     al = h.aligning
     assert al.any() and (~al).sum() > 50
     assert np.all(np.isfinite(hs.P_pp)) and np.all(np.isfinite(hs.p_n))
@@ -231,6 +236,59 @@ def test_heading_alignment_breaks_the_chain_and_keeps_the_aligning_rows():
     e_f, _ = _scores(rec, h, 0.0)
     e_s, _ = _scores(rec, hs, 0.0)
     assert e_s < e_f
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_smoothing_through_the_alignment_beats_the_filter_on_the_aligning_span(seed):
+    """heading='gnss' (wheel speed + NHC, two wheel IMUs, 60 s): the hindsight second pass
+    (filters.smoother_align) smooths the aligning span too. Its smoothed RMS there is below the
+    filtered one (GNSS-only / rigid-fit positions) by more than a third, and the whole run's below both
+    the filtered one and the first pass's own smoother; the causal history is untouched; the smoothed
+    NEES stays finite and sane (< 5: an overconfident double count of the fit would push it up)."""
+    rec, cfg = _sim(seed, 60.0, ("RL", "RR"), heading="gnss", wheel_speed=True, nhc=True, store_smoother=True)
+    trk = Tracker(rec, cfg).run()
+    plain = Tracker(rec, dataclasses.replace(cfg, store_smoother=False)).run()
+    h = trk.history
+    np.testing.assert_array_equal(h.p_n, plain.history.p_n)
+    fit = trk.heading.s.first
+    assert fit is not None and trk.heading.t_aligned == fit.t
+    hs, old = trk.smoothed_history(), trk.smoothed_history(through_alignment=False)
+    np.testing.assert_array_equal(trk.history.p_n, plain.history.p_n)  # smoothing left the filter alone
+    assert not hs.aligning.any() and hs.t[0] <= h.t[0]
+    span_f, span_s = _span_rms(rec, h, h.t[0], fit.t), _span_rms(rec, hs, h.t[0], fit.t)
+    assert span_s < 0.67 * span_f, (span_f, span_s)
+    all_f, all_old, all_s = (_span_rms(rec, x, h.t[0], np.inf) for x in (h, old, hs))
+    assert all_s < all_old < all_f, (all_f, all_old, all_s)
+    _, nees = _scores(rec, hs, 5.0)
+    assert 0.3 < float(np.nanmean(nees)) < 5.0
+
+
+def test_hindsight_config_and_switch_replay():
+    """The second pass's configuration (heading given from the fit, a wide prior), and a switch change
+    of the first pass is replayed at its time: the second pass sees the same outage."""
+    from filters.smoother_align import hindsight_inputs, second_pass
+
+    rec, cfg = _sim(5, 50.0, ("RL", "RR"), heading="gnss", wheel_speed=True, nhc=True, store_smoother=True)
+    trk = Tracker(rec, cfg)
+    trk.advance_to(rec.t_start + 42.0)
+    trk.set_switch("gnss", False)
+    trk.advance_to(rec.t_start + 46.0)
+    trk.set_switch("gnss", True)
+    trk.advance_to(rec.t_start + 48.0)
+    assert [c[1:] for c in trk.switch_changes] == [("gnss", False), ("gnss", True)]
+    inp = hindsight_inputs(trk)
+    assert inp is not None and inp.t_end == pytest.approx(rec.t_start + 48.0)
+    c2 = inp.config
+    assert c2.heading == "given" and c2.store_smoother and c2.initial_yaw == pytest.approx(
+        float(np.arctan2(np.sin(inp.alignment.delta), np.cos(inp.alignment.delta))))
+    assert c2.init.yaw_std == max(cfg.align_timeout_max_sigma_rad, inp.alignment.sigma) > 5 * inp.alignment.sigma
+    two = second_pass(inp, Tracker)
+    assert two.t == trk.t and two.switch_changes == trk.switch_changes
+    t_gnss = [u.t for u in two.updates if u.kind == "gnss"]
+    gap = [t for t in t_gnss if rec.t_start + 42.0 < t < rec.t_start + 46.0]
+    assert not gap and len(t_gnss) > 150
+    assert hindsight_inputs(Tracker(rec, dataclasses.replace(cfg, heading="truth")).run()) is None
 
 
 def test_windowed_backward_pass_equals_one_window():
