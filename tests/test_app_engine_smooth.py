@@ -104,11 +104,11 @@ def test_button_smooths_in_the_background_equal_to_offline(session, tmp_path):
             s.disconnect()
         cols = _columns(rrd)
         for name, h in job.smoothed.items():
-            _, strips = cols[f"/world/runs/{name}/smoothed"]
-            pieces = [np.asarray(s[0]) for s in strips]
+            static, _ = _rrd_rows(rrd, f"/world/runs/{name}/smoothed")  # a press logs the track static
+            pieces = [np.asarray(q) for q in [s for s in static if "strips" in s][-1]["strips"][0]]
             pts = np.concatenate([pieces[0]] + [q[1:] for q in pieces[1:]])
             np.testing.assert_allclose(pts[:, :2], h.p_n[:, :2], rtol=1e-6, atol=1e-3)
-            t_err, _ = cols[f"/errors/{name}/smoothed"]
+            t_err, _ = cols[f"/errors/{name}/smoothed/0"]
             np.testing.assert_allclose(t_err, h.t, atol=1e-9)
     finally:
         panel.close()
@@ -152,3 +152,84 @@ def test_progress_text():
     assert p.fraction == pytest.approx(1 / 3) and p.busy
     done = SmoothProgress(state="done", t=12.0, runs_done=3, runs_total=3, epochs=300, seconds=0.5)
     assert done.fraction == 1.0 and not done.busy and "300 epochs" in progress_text(done, 2.0)
+
+
+def _rrd_rows(path, entity):
+    """(static rows, temporal (times [s], rows)) of one entity's main data column in an .rrd."""
+    import pyarrow as pa
+    from rerun.chunk import RrdReader
+
+    static, ts, vs = [], [], []
+    for ch in RrdReader(path).stream():
+        if ch.entity_path != entity:
+            continue
+        b = ch.to_record_batch()
+        names = b.schema.names
+        if ch.is_static:
+            static.append({n.split(":")[-1]: b.column(n).to_pylist() for n in names})
+            continue
+        data = [n for n in names if n.split(":")[-1] in ("strips", "scalars")]
+        if "time" in names and data:
+            ts.extend((b.column("time").cast(pa.int64()).to_numpy() / 1e9).tolist())
+            vs.extend(b.column(data[0]).to_pylist())
+    return static, (np.asarray(ts), vs)
+
+
+def test_a_second_press_replaces_the_first_tracks(session, tmp_path):
+    """Two presses in one generation (the second after replaying further): the .rrd read back holds the
+    second press's track as the only (static) world / map track, the ellipses at the same bucket times
+    (latest-at shows the second press's), and its own error series with the first press's hidden."""
+    import rerun as rr
+
+    rrd = tmp_path / "two.rrd"
+    streams = []
+
+    def factory(gen):
+        s = rr.RecordingStream("wekf-test", recording_id=f"two-{gen}")
+        s.save(str(rrd))
+        streams.append(s)
+        return s
+
+    eng = session.engine(rerun_factory=factory, config=EngineConfig(layout=session.layout, tick_s=0.02))
+    panel = ControlPanel(eng, port=free_port("127.0.0.1", 18197), refresh_s=3600)
+    jobs = []
+    try:
+        eng.seek_now(eng.t_start + 6.0)
+        eng.start(playing=False)
+        for t in (6.0, 12.0):
+            eng.seek(eng.t_start + t).done.wait(60.0)
+            assert panel.smoother.start() and panel.smoother.wait(120.0)
+            assert panel.smoother.progress.state == "done"
+            jobs.append(panel.smoother.job)
+        eng.barrier()
+    finally:
+        eng.stop()
+        panel.close()
+    assert jobs[0].generation == jobs[1].generation and jobs[1].t > jobs[0].t + 5.0
+    for s in streams:
+        s.flush()
+        s.disconnect()
+    for name in jobs[1].smoothed:
+        first, second = jobs[0].smoothed[name], jobs[1].smoothed[name]
+        assert len(second.t) > len(first.t) + 20
+        static, (t_tr, _) = _rrd_rows(rrd, f"/world/runs/{name}/smoothed")
+        assert t_tr.size == 0  # no temporal track rows: nothing of the first press can show through
+        strips = [s for s in static if "strips" in s]
+        assert len(strips) == 2  # one per press; the store keeps the newest static row only
+        pts = [np.asarray(p) for p in strips[-1]["strips"][0]]
+        got = np.concatenate([pts[0]] + [q[1:] for q in pts[1:]])
+        np.testing.assert_allclose(got[:, :2], second.p_n[:, :2], rtol=1e-6, atol=1e-3)
+        # ellipses: every press logs at the same bucket times, the second covers the first's
+        _, (t0, _) = _rrd_rows(rrd, f"/world/runs/{name}/smoothed/cov")
+        t_b = np.unique(t0)
+        n_first = np.sum(np.diff(np.floor(first.t * 5.0)) != 0) + 1
+        assert np.allclose(t_b * 5.0, np.round(t_b * 5.0), atol=1e-6)
+        assert t0.size == len(t_b) + n_first  # the first press's bucket times are all logged again
+        # error series: the second press's own, the first's hidden
+        st0, (te0, _) = _rrd_rows(rrd, f"/errors/{name}/smoothed/0")
+        st1, (te1, v1) = _rrd_rows(rrd, f"/errors/{name}/smoothed/1")
+        np.testing.assert_allclose(te0, first.t, atol=1e-9)
+        np.testing.assert_allclose(te1, second.t, atol=1e-9)
+        assert any(s.get("visible_series") == [[False]] for s in st0)
+        assert not any(s.get("visible_series") == [[False]] for s in st1)
+        assert np.isfinite(np.concatenate(v1)).all()
