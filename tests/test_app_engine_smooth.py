@@ -233,3 +233,32 @@ def test_a_second_press_replaces_the_first_tracks(session, tmp_path):
         assert any(s.get("visible_series") == [[False]] for s in st0)
         assert not any(s.get("visible_series") == [[False]] for s in st1)
         assert np.isfinite(np.concatenate(v1)).all()
+
+
+@pytest.mark.slow
+def test_worker_smooths_a_gnss_aligned_run_through_its_alignment():
+    """A run whose heading was aligned from GNSS: the job's worker runs the hindsight second pass from
+    the captured inputs and gets the offline smoother's track (Tracker.smoothed_history) exactly."""
+    from types import SimpleNamespace
+
+    from test_filters_smoother import _sim
+
+    from app.engine_smooth import LiveSmoother, SmoothJob
+    from filters.smoother_align import hindsight_inputs
+    from filters.tracker import Tracker
+
+    rec, cfg = _sim(4, 60.0, ("RL", "RR"), heading="gnss", wheel_speed=True, nhc=True, store_smoother=True)
+    trk = Tracker(rec, cfg)
+    trk.advance_to(rec.t_start + 50.0)
+    submitted = []
+    eng = SimpleNamespace(specs=(SimpleNamespace(config=cfg),), status=SimpleNamespace(generation=0),
+                          submit=submitted.append)
+    sm = LiveSmoother(eng)
+    job = SmoothJob(generation=0, t=trk.t, inputs={"ekf-nhc": (trk.smoother_store.frozen(), trk.history,
+                                                               trk.geom, hindsight_inputs(trk))})
+    sm._smooth(job)
+    assert len(submitted) == 1 and sm.progress.runs_done == 1
+    ref = trk.smoothed_history()
+    got = job.smoothed["ekf-nhc"]
+    assert not got.aligning.any() and len(got.t) > len(trk.history.t)
+    np.testing.assert_array_equal(got.p_n, ref.p_n)
