@@ -282,7 +282,8 @@ def test_hindsight_config_and_switch_replay():
     c2 = inp.config
     assert c2.heading == "given" and c2.store_smoother and c2.initial_yaw == pytest.approx(
         float(np.arctan2(np.sin(inp.alignment.delta), np.cos(inp.alignment.delta))))
-    assert c2.init.yaw_std == max(cfg.align_timeout_max_sigma_rad, inp.alignment.sigma) > 5 * inp.alignment.sigma
+    sig = inp.alignment.sigma
+    assert c2.init.yaw_std == max(cfg.align_timeout_max_sigma_rad, sig) > 5 * sig
     two = second_pass(inp, Tracker)
     assert two.t == trk.t and two.switch_changes == trk.switch_changes
     t_gnss = [u.t for u in two.updates if u.kind == "gnss"]
