@@ -118,6 +118,15 @@ def second_pass(inputs: HindsightInputs, tracker_cls: type) -> Any:
     return trk
 
 
+def smooth_tracker(tracker: Any, through_alignment: bool = True) -> History:
+    """A Tracker's smoothed history (:meth:`filters.tracker.Tracker.smoothed_history`): of the hindsight
+    second pass after a GNSS heading alignment (``through_alignment``), else, or when that pass diverged,
+    of the Tracker's own store (:func:`filters.smoother.smooth_history`)."""
+    inputs = hindsight_inputs(tracker) if through_alignment else None
+    h = None if inputs is None else smooth_hindsight(inputs, type(tracker))
+    return smooth_history(tracker.smoother_store, tracker.history, tracker.geom) if h is None else h
+
+
 def smooth_hindsight(inputs: HindsightInputs, tracker_cls: type) -> History | None:
     """The smoothed history of the second pass (module doc); None when it diverged (the caller falls
     back to the first pass's own smoother)."""

@@ -51,8 +51,7 @@ from filters.measurements import ImuGeometry, Measurement, gnss_position, nhc, w
 from filters.mechanization import MechanizationSettings
 from filters.odometry import OdometryYaw
 from filters.small import dcm1
-from filters.smoother import smooth_history
-from filters.smoother_align import hindsight_inputs, smooth_hindsight
+from filters.smoother_align import smooth_tracker
 from filters.smoother_store import SmootherStore, StoreSnapshot
 from filters.state import NominalState
 from filters.wheel_epoch import OtherStreams, odometry_pair, other_streams, other_wheels, stacked_update
@@ -285,8 +284,7 @@ class Tracker:
         return dry.heading.t_aligned if dry.heading.t_aligned is not None else math.inf
 
     @property
-    def switch_changes(self) -> tuple[tuple[float, str, Any], ...]:
-        """Every switch change so far: (time, name, new value)."""
+    def switch_changes(self) -> tuple[tuple[float, str, Any], ...]:  # (time, name, new value), so far
         return tuple(self._s.changes)
 
     @property
@@ -438,14 +436,11 @@ class Tracker:
         return self._hist_cache
 
     def smoothed_history(self, through_alignment: bool = True) -> History:
-        """The RTS-smoothed history of the epochs so far (:func:`filters.smoother.smooth_history`; needs
-        ``TrackerConfig.store_smoother``). After a GNSS heading alignment, ``through_alignment`` smooths
-        a hindsight second pass that knows the heading from the start (:mod:`filters.smoother_align`)."""
+        """The RTS-smoothed history of the epochs so far (needs ``TrackerConfig.store_smoother``; through a
+        GNSS heading alignment by a hindsight second pass: :func:`filters.smoother_align.smooth_tracker`)."""
         if self.smoother_store is None:
             raise ValueError("smoothing needs TrackerConfig(store_smoother=True) (nothing was recorded)")
-        inputs = hindsight_inputs(self) if through_alignment else None
-        h = None if inputs is None else smooth_hindsight(inputs, type(self))  # None: it diverged
-        return smooth_history(self.smoother_store, self.history, self.geom) if h is None else h
+        return smooth_tracker(self, through_alignment)
 
     @property
     def n_epochs(self) -> int:
