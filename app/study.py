@@ -102,9 +102,11 @@ def fold_tracker_options(train: Sequence[Recording], imu_id: str, cfg: EvalConfi
     # recordings' own fixes (RTK on the WID car): the NIS and whiteness it fits on depend on the fixes' noise
     seen = [r if getattr(r, "truth", None) is None or getattr(r, "origin", None) is None
             else regnss(r, cfg.gnss, FIT_SEED) for r in train]
-    fit = fit_noise(seen, PRESETS["ekf-nhc"].tracker_config(imu_id, **options)).config
-    log.info("noise fitted on %s (%s): wheel_speed_std %s, nhc_std %s", [r.name for r in train], imu_id,
-             fit.wheel_speed_std, fit.nhc_std)
+    nf = fit_noise(seen, PRESETS["ekf-nhc"].tracker_config(imu_id, **options))
+    fit = nf.config
+    log.info("noise fitted on %s (%s): wheel_speed_std %s, nhc_std %s (NEES inflation %g, NEES_h %s)",
+             [r.name for r in train], imu_id, fit.wheel_speed_std, fit.nhc_std, nf.nees_inflation,
+             nf.nis_per_dof.get("nees_h"))
     return {**options, "noise": fit.noise, "wheel_speed_std": fit.wheel_speed_std, "nhc_std": fit.nhc_std}
 
 

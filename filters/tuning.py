@@ -2,7 +2,9 @@
 
 :func:`fit_noise` is the one call for a leave-one-trial-out fold: :func:`fit_process_noise` (the
 profile's datasheet-less scale-factor sigmas, scaled until the GNSS-only filter's GNSS innovations are
-white over 10 s windows), then :func:`fit_measurement_noise` (below). None of it uses truth.
+white over 10 s windows), then :func:`fit_measurement_noise` (below), neither of which uses truth,
+then, where the training recordings have truth, the NHC's R inflated until their horizontal NEES is
+consistent (:mod:`filters.nees_tuning`: stage 3, for the lateral errors no innovation shows).
 
 Why: the innovation ``y`` of an update has covariance ``S = H P H^T + R`` when the filter is right, so
 the mean of ``NIS / dof = y^T S^-1 y / dof`` is 1. It needs no truth, hence it can be fitted on any
@@ -40,6 +42,7 @@ import numpy as np
 
 from filters.config import TrackerConfig
 from filters.consistency import nis_per_kind, windowed_nis
+from filters.nees_tuning import fit_nees_inflation
 from filters.tracker import Tracker
 from recordings.model import Recording
 
@@ -58,7 +61,9 @@ class NoiseFit:
     ``"gnss_windowed"`` -> the windowed GNSS NIS of stage 2 (the last entry of each is the residual of
     the values before the last step); iterations: rounds run (each runs every recording once);
     wheel_inflation: stage 2's variance factor on the wheel kinds' R (1: none); process_inflation:
-    :func:`fit_process_noise`'s variance factor on the scale-factor noise (1: none or not fitted).
+    :func:`fit_process_noise`'s variance factor on the scale-factor noise (1: none or not fitted);
+    nees_inflation: :func:`filters.nees_tuning.fit_nees_inflation`'s variance factor on the NHC's R
+    (1: none or not fitted).
     """
 
     config: TrackerConfig
@@ -67,6 +72,7 @@ class NoiseFit:
     iterations: int
     wheel_inflation: float = 1.0
     process_inflation: float = 1.0
+    nees_inflation: float = 1.0
 
 
 def _fitted_kinds(recs: Sequence[Recording], base: TrackerConfig) -> list[str]:
@@ -202,13 +208,23 @@ def fit_process_noise(
     return make(f), f, seen
 
 
-def fit_noise(recordings: Sequence[Recording], base: TrackerConfig, **kw: float) -> NoiseFit:
+def fit_noise(recordings: Sequence[Recording], base: TrackerConfig, *, nees: bool = True,
+              **kw: float) -> NoiseFit:
     """Everything fitted on training recordings, in order: :func:`fit_process_noise`, then
-    :func:`fit_measurement_noise` with that process noise (``kw`` go to the latter). The one call
-    for a leave-one-trial-out fold: ``fit_noise(training_recordings, cfg).config``."""
+    :func:`fit_measurement_noise` with that process noise (``kw`` go to the latter), then (``nees``,
+    NHC on and a training recording with truth) the NHC's R inflated until the training recordings'
+    horizontal NEES is consistent (:func:`filters.nees_tuning.fit_nees_inflation`: the NHC's persistent
+    lateral errors the innovations cannot show). The one call for a leave-one-trial-out fold:
+    ``fit_noise(training_recordings, cfg).config``."""
     cfg, q_factor, q_trace = fit_process_noise(recordings, base)
     fit = fit_measurement_noise(recordings, cfg, **kw)  # type: ignore[arg-type]
-    return replace(fit, process_inflation=q_factor, nis_per_dof={**fit.nis_per_dof, "process": q_trace})
+    fit = replace(fit, process_inflation=q_factor, nis_per_dof={**fit.nis_per_dof, "process": q_trace})
+    if not (nees and base.nhc and any(r.truth is not None for r in recordings)):
+        return fit
+    nf = fit_nees_inflation(recordings, fit.config)
+    fitted = {**fit.fitted, "nhc": nf.config.nhc_std}
+    return replace(fit, config=nf.config, fitted=fitted, nees_inflation=nf.factor,
+                   nis_per_dof={**fit.nis_per_dof, "nees_h": nf.trace})
 
 
 def fit_measurement_noise(

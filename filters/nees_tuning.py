@@ -1,0 +1,108 @@
+"""The wheel constraints' R from the training recordings' truth: inflated until the position is consistent.
+
+Why: the NHC's errors are not white. A tyre's slip angle in a turn, the toe of a rear wheel and the hub
+IMU's axle tilt (0.8-1.3 deg on the WID car's rear DOTs) give the wheel centre a lateral velocity of
+``v sin(angle)`` that lasts seconds to the whole drive. At 10 Hz the filter's lateral velocity follows
+the constraint, so the NHC innovations stay tiny (NIS/dof 0.03-0.3) and the NIS-based fit of
+:func:`filters.tuning.fit_measurement_noise` shrinks R further, while the integrated lateral error becomes
+a cross-track position error the covariance does not contain (WID trial 02, IMU RR, seed 0: cross-track
+error +0.7..+0.95 m for 40 s, along-track -0.2..0; horizontal NEES 10-16). Innovations cannot reveal an
+error the state absorbs; the truth of the training recordings can.
+
+Method: run the filter on the training recordings (which carry truth: RTK on the WID car) and scale the
+R variance of the chosen kinds (default NHC) by ``step^i`` (i = 0 .. ``max_steps``), the first that makes
+the horizontal NEES consistent: the median over the recordings of each one's mean horizontal NEES after
+the estimates begin <= ``2 (1 + tol)`` (2 dof). The median, so that one training recording with a poor
+truth (WID trial 06's RTK has metre-level jumps) does not drive the fit. Inflation only: a filter already
+consistent keeps its R. The result is the white-noise equivalent of the persistent errors over the
+training drives; it is a property of the car and its sensors, so it carries over to drives the fit never
+saw (leave-one-trial-out checks exactly that).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from filters.config import TrackerConfig
+from filters.consistency import horizontal_nees
+from filters.tracker import Tracker
+from recordings.model import Recording
+
+NEES_KINDS = ("wheel_speed", "nhc")
+"""The update kinds whose R :func:`fit_nees_inflation` can inflate."""
+
+
+@dataclass(frozen=True)
+class NeesFit:
+    """Result of :func:`fit_nees_inflation`: ``config`` with the inflated R, the variance ``factor``
+    (1: none), ``trace`` the NEES statistic of each factor tried (factor ``step^i`` at index i)."""
+
+    config: TrackerConfig
+    factor: float
+    trace: list[float]
+
+
+def mean_nees_h(recording: Recording, cfg: TrackerConfig) -> float:
+    """Mean horizontal NEES (2 dof) of one run of ``cfg`` on ``recording`` against its truth, over the
+    history epochs after the estimates begin (NaN without truth or finite epochs)."""
+    tr = recording.truth
+    if tr is None:
+        return math.nan
+    trk = Tracker(recording, cfg).run()
+    h = trk.history
+    ne = horizontal_nees(h.t, h.p_n, h.P_pp, tr.t, tr.p_n, mask=h.t >= trk.t_estimates)
+    return float(np.nanmean(ne)) if np.isfinite(ne).any() else math.nan
+
+
+def _inflated(cfg: TrackerConfig, kinds: Sequence[str], var_scale: float) -> TrackerConfig:
+    r = math.sqrt(var_scale)
+    if "wheel_speed" in kinds:
+        cfg = replace(cfg, wheel_speed_std=cfg.wheel_speed_std * r)
+    if "nhc" in kinds:
+        cfg = replace(cfg, nhc_std=(cfg.nhc_std[0] * r, cfg.nhc_std[1] * r))
+    return cfg
+
+
+def fit_nees_inflation(
+    recordings: Sequence[Recording],
+    base: TrackerConfig,
+    *,
+    kinds: Sequence[str] = ("nhc",),
+    tol: float = 0.1,
+    step: float = 2.0,
+    max_steps: int = 8,
+) -> NeesFit:
+    """Inflate the R variance of ``kinds`` by ``step^i`` until the training NEES is consistent (module doc).
+
+    ``recordings``: training recordings with truth (those without are skipped), GNSS as the filter will
+    see it; ``base``: the configuration (its other noise already fitted). Stops at the first factor whose
+    statistic is <= ``2 (1 + tol)``, else returns the factor with the smallest statistic. ``ValueError``
+    for an unknown kind, bad settings or no recording with truth.
+    """
+    bad = [k for k in kinds if k not in NEES_KINDS]
+    if bad or not kinds:
+        raise ValueError(f"fit_nees_inflation: kinds must be among {NEES_KINDS}, got {tuple(kinds)!r}")
+    if not (tol > 0.0 and step > 1.0 and isinstance(max_steps, int) and max_steps >= 0):
+        raise ValueError("fit_nees_inflation: tol > 0, step > 1 and an int max_steps >= 0 required")
+    recs = [r for r in recordings if r.truth is not None]
+    if not recs:
+        raise ValueError("fit_nees_inflation needs at least one training recording with truth")
+    target = 2.0 * (1.0 + tol)
+    best = (math.inf, 1.0, base)
+    trace: list[float] = []
+    for i in range(max_steps + 1):
+        f = step**i
+        cfg = _inflated(base, kinds, f)
+        stat = float(np.nanmedian([mean_nees_h(r, cfg) for r in recs]))
+        if not math.isfinite(stat):
+            break
+        trace.append(stat)
+        if stat < best[0]:
+            best = (stat, f, cfg)
+        if stat <= target:
+            break
+    return NeesFit(best[2], best[1], trace)
