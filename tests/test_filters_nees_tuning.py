@@ -1,0 +1,55 @@
+"""Stage 3 of the noise fit (filters.nees_tuning): the NHC's R inflated on training recordings with truth
+until their horizontal NEES is consistent, and never for a filter that already is."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from filters.config import TrackerConfig
+from filters.nees_tuning import fit_nees_inflation, mean_nees_h
+from recordings.simulate import SimConfig, simulate
+
+
+@pytest.fixture(scope="module")
+def recs() -> list:
+    """Three 60 s simulated robot drives: skid-steer slip gives the wheel centres lateral velocities in
+    the turns, a persistent error the NHC's white R does not represent."""
+    return [simulate(SimConfig(duration=60.0, seed=s, imu_ids=("RL",))) for s in (0, 1, 2)]
+
+
+def _cfg(nhc_std: float) -> TrackerConfig:
+    return TrackerConfig(
+        heading="truth", wminet=False, wheel_speed=True, nhc=True, nhc_std=(nhc_std, nhc_std)
+    )
+
+
+@pytest.mark.slow
+def test_an_overconfident_nhc_is_inflated_until_the_training_nees_is_consistent(recs: list) -> None:
+    base = _cfg(0.002)
+    fit = fit_nees_inflation(recs, base)
+    assert fit.trace[0] > 2.5  # overconfident: the median of the runs' mean NEES_h (2 expected)
+    assert fit.trace[-1] <= 2.2  # stopped at the first consistent factor
+    assert all(x > 2.2 for x in fit.trace[:-1])  # every smaller factor was still overconfident
+    assert fit.factor == 2.0 ** (len(fit.trace) - 1) and fit.factor >= 8.0
+    assert fit.config.nhc_std[0] == pytest.approx(0.002 * math.sqrt(fit.factor))
+    assert fit.config.nhc_std[1] == pytest.approx(0.002 * math.sqrt(fit.factor))
+    assert fit.config.wheel_speed_std == base.wheel_speed_std  # only the kinds asked for
+    assert mean_nees_h(recs[0], fit.config) < mean_nees_h(recs[0], base)
+
+
+@pytest.mark.slow
+def test_a_consistent_filter_keeps_its_r_and_bad_settings_are_refused(recs: list) -> None:
+    base = _cfg(0.1)
+    fit = fit_nees_inflation(recs, base)
+    assert fit.factor == 1.0 and len(fit.trace) == 1 and fit.trace[0] <= 2.2
+    assert fit.config == base
+    both = fit_nees_inflation(recs[1:2], _cfg(0.002), kinds=("wheel_speed", "nhc"), max_steps=1)
+    assert both.config.wheel_speed_std == pytest.approx(base.wheel_speed_std * math.sqrt(both.factor))
+    with pytest.raises(ValueError, match="kinds"):
+        fit_nees_inflation(recs, base, kinds=("gnss",))
+    with pytest.raises(ValueError, match="max_steps"):
+        fit_nees_inflation(recs, base, step=1.0)
+    with pytest.raises(ValueError, match="truth"):
+        fit_nees_inflation([], base)
