@@ -5,11 +5,18 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
+from app.evaluate import regnss
+from app.presets import PRESETS
 from filters.config import TrackerConfig
+from filters.metrics import interp_positions
 from filters.nees_tuning import fit_nees_inflation, mean_nees_h
+from filters.tracker import Tracker
+from recordings.gnss_model import GNSS_DEGRADED_WID
 from recordings.simulate import SimConfig, simulate
+from recordings.wid import load_wid_trial
 
 
 @pytest.fixture(scope="module")
@@ -53,3 +60,30 @@ def test_a_consistent_filter_keeps_its_r_and_bad_settings_are_refused(recs: list
         fit_nees_inflation(recs, base, step=1.0)
     with pytest.raises(ValueError, match="truth"):
         fit_nees_inflation([], base)
+
+
+@pytest.mark.slow
+@pytest.mark.wid
+def test_wid_nhc_fitted_on_other_trials_makes_trial02_rr_consistent(wid_root) -> None:
+    """Leave-one-out in small: the NHC inflation fitted on trials 04 and 08 (their truth, degraded GNSS)
+    carries over to trial 02 with filter IMU RR, the worst case of the declared noise (NEES_h ~10)."""
+
+    def rec(name: str, seed: int):
+        return regnss(load_wid_trial(wid_root / name, gnss_model=None), GNSS_DEGRADED_WID, seed)
+
+    base = PRESETS["ekf-nhc"].tracker_config("RR")
+    fit = fit_nees_inflation([rec("trial04", 1), rec("trial08", 1)], base)
+    assert fit.factor >= 4.0 and fit.trace[-1] <= 2.2, (fit.factor, fit.trace)
+    test = rec("trial02", 0)
+    before, after = mean_nees_h(test, base), mean_nees_h(test, fit.config)
+    assert before > 6.0 and 1.0 <= after <= 4.0, (before, after)
+    tr = test.truth
+    assert tr is not None
+
+    def late_rms(cfg: TrackerConfig) -> float:
+        h = Tracker(test, cfg).run().history
+        m = h.t > h.t[0] + 45.0
+        e = h.p_n[m, :2] - interp_positions(tr.t, tr.p_n, h.t[m])[:, :2]
+        return float(np.sqrt(np.nanmean(np.sum(e**2, axis=1))))
+
+    assert late_rms(fit.config) < 0.85 * late_rms(base)
