@@ -12,7 +12,9 @@ error the state absorbs; the truth of the training recordings can.
 Method: run the filter on the training recordings (which carry truth: RTK on the WID car) and scale the
 R variance of the chosen kinds (default NHC) by ``step^i`` (i = 0 .. ``max_steps``), the first that makes
 the horizontal NEES consistent: the median over the recordings of each one's mean horizontal NEES after
-the estimates begin <= ``2 (1 + tol)`` (2 dof). The median, so that one training recording with a poor
+the estimates begin <= ``2 (1 + tol)`` (2 dof); if no factor gets there, the smallest one within a few per
+cent of the lowest statistic (on the WID folds it falls from ~5 to a floor of ~3.2 at 256-4096x and rises
+once the NHC is as good as off). The median, so that one training recording with a poor
 truth (WID trial 06's RTK has metre-level jumps) does not drive the fit. Inflation only: a filter already
 consistent keeps its R. The result is the white-noise equivalent of the persistent errors over the
 training drives; it is a property of the car and its sensors, so it carries over to drives the fit never
@@ -74,35 +76,50 @@ def fit_nees_inflation(
     kinds: Sequence[str] = ("nhc",),
     tol: float = 0.1,
     step: float = 2.0,
-    max_steps: int = 8,
+    max_steps: int = 16,
+    flat: float = 0.05,
+    rise: float = 1.25,
 ) -> NeesFit:
     """Inflate the R variance of ``kinds`` by ``step^i`` until the training NEES is consistent (module doc).
 
     ``recordings``: training recordings with truth (those without are skipped), GNSS as the filter will
-    see it; ``base``: the configuration (its other noise already fitted). Stops at the first factor whose
-    statistic is <= ``2 (1 + tol)``, else returns the factor with the smallest statistic. ``ValueError``
-    for an unknown kind, bad settings or no recording with truth.
+    see it; ``base``: the configuration (its other noise already fitted). Returns the first factor whose
+    statistic is <= ``2 (1 + tol)``. When none is (the kinds' R cannot explain all of the overconfidence:
+    the statistic falls to a floor, then rises again once the constraint is as good as off), the smallest
+    factor within ``flat`` (relative) of the lowest statistic seen: the least inflation that buys the
+    consistency R can buy. The search stops early once the statistic exceeds ``rise`` x its minimum (past
+    the floor). ``ValueError`` for an unknown kind, bad settings or no recording with truth.
     """
     bad = [k for k in kinds if k not in NEES_KINDS]
     if bad or not kinds:
         raise ValueError(f"fit_nees_inflation: kinds must be among {NEES_KINDS}, got {tuple(kinds)!r}")
-    if not (tol > 0.0 and step > 1.0 and isinstance(max_steps, int) and max_steps >= 0):
-        raise ValueError("fit_nees_inflation: tol > 0, step > 1 and an int max_steps >= 0 required")
+    if not (
+        tol > 0.0
+        and step > 1.0
+        and isinstance(max_steps, int)
+        and max_steps >= 0
+        and flat >= 0.0
+        and rise > 1.0
+    ):
+        raise ValueError(
+            "fit_nees_inflation: tol > 0, step > 1, an int max_steps >= 0, flat >= 0 and rise > 1 required"
+        )
     recs = [r for r in recordings if r.truth is not None]
     if not recs:
         raise ValueError("fit_nees_inflation needs at least one training recording with truth")
     target = 2.0 * (1.0 + tol)
-    best = (math.inf, 1.0, base)
     trace: list[float] = []
     for i in range(max_steps + 1):
-        f = step**i
-        cfg = _inflated(base, kinds, f)
-        stat = float(np.nanmedian([mean_nees_h(r, cfg) for r in recs]))
+        stat = float(np.nanmedian([mean_nees_h(r, _inflated(base, kinds, step**i)) for r in recs]))
         if not math.isfinite(stat):
             break
         trace.append(stat)
-        if stat < best[0]:
-            best = (stat, f, cfg)
-        if stat <= target:
+        if stat <= target or stat > rise * min(trace):
             break
-    return NeesFit(best[2], best[1], trace)
+    if not trace:
+        return NeesFit(base, 1.0, trace)
+    if trace[-1] <= target:
+        i = len(trace) - 1
+    else:  # never consistent: the least inflation within ``flat`` of the best the R can do
+        i = next(j for j, x in enumerate(trace) if x <= (1.0 + flat) * min(trace))
+    return NeesFit(_inflated(base, kinds, step**i), step**i, trace)
