@@ -126,8 +126,8 @@ def test_fold_noise_fit_sees_the_training_recordings_only(monkeypatch: pytest.Mo
     def fake_fit(recs: list, base: TrackerConfig) -> Any:
         seen.append([r.name for r in recs])
         assert base.wheel_speed and base.nhc and base.imu_id == "RR"
-        return SimpleNamespace(config=replace(base, wheel_speed_std=0.25, nhc_std=(0.3, 0.4)), nees_inflation=4.0,
-                               nis_per_dof={"nees_h": [3.0, 2.0]})
+        cfg = replace(base, wheel_speed_std=0.25, nhc_std=(0.3, 0.4))
+        return SimpleNamespace(config=cfg, nees_inflation=4.0, nis_per_dof={"nees_h": [3.0, 2.0]})
 
     monkeypatch.setattr(filters.tuning, "fit_noise", fake_fit)
     train = [SimpleNamespace(name="wid-04"), SimpleNamespace(name="wid-06")]
