@@ -132,8 +132,10 @@ class ShedPolicy:
     """Backlog thresholds [s of wall time]: step up a level above ``up_s[level]``, step down below
     ``down_s[level - 1]`` (hysteresis: a level is not left the moment the backlog shrinks)."""
 
-    up_s: tuple[float, ...] = (2.0, 4.0, 8.0)  # level 0 -> 1 above 2 s, 1 -> 2 above 4 s, 2 -> 3 above 8 s
-    down_s: tuple[float, ...] = (1.0, 2.0, 4.0)  # level 1 -> 0 below 1 s, 2 -> 1 below 2 s, 3 -> 2 below 4 s
+    # level 0 -> 1 above 2 s, 1 -> 2 above 4 s. A third step (8 s batches above 8 s) is left out: idle, it
+    # held most sends at 8 s batches and raised every viewer's p95 latency (docs/rerun-layout.md)
+    up_s: tuple[float, ...] = (2.0, 4.0)
+    down_s: tuple[float, ...] = (1.0, 2.0)  # level 1 -> 0 below 1 s, 2 -> 1 below 2 s
     stale_s: float = 5.0  # a viewer report older than this is no measurement
     # a viewer page requested this long ago that has not reported yet is still loading (its wasm
     # compiles for tens of seconds on a slow machine, ingesting nothing): it counts as that far behind,
