@@ -1,7 +1,12 @@
-"""Shared helpers of the filters tests: standard gravity, a random nominal state (seeded by the caller) and
-the IMU samples of a spinning sensor."""
+"""Shared helpers of the filters tests: standard gravity, a random nominal state (seeded by the caller),
+the IMU samples of a spinning sensor and the finite-difference Jacobian of a measurement over the
+filter's own error injection."""
 
 from __future__ import annotations
+
+import copy
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -27,3 +32,20 @@ def spinning_imu_block(n, rate_hz=120.0, spin=70.0, yaw_rate=0.3, g=G):
         rotvec_to_dcm(np.stack([np.zeros_like(t_all), spin * t_all, np.zeros_like(t_all)], -1))
     f = np.einsum("kji,j->ki", C, np.array([0.0, 0.0, g]))
     return t, f, w, C
+
+
+def fd_error_jacobian(ekf: Any, h_of: Callable[[Any], np.ndarray], eps: float = 1e-6) -> np.ndarray:
+    """Central differences (m, dim) of ``h_of(filter)`` over every error-state column, each perturbation
+    applied by the filter's own injection (``ESEKF._inject``: the IMU state by +dx, clones by -dx) on a
+    deep copy, so a measurement's ``H`` is checked in the filter's sign convention, clones included."""
+    cols = []
+    for k in range(ekf.dim):
+        hs = []
+        for s in (eps, -eps):
+            e = copy.deepcopy(ekf)
+            dx = np.zeros(e.dim)
+            dx[k] = s
+            e._inject(dx)
+            hs.append(np.atleast_1d(np.asarray(h_of(e), dtype=float)))
+        cols.append((hs[0] - hs[1]) / (2 * eps))
+    return np.column_stack(cols)

@@ -16,6 +16,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from filterfactory import fd_error_jacobian
 
 from filters import gap_bridge
 from filters.gap_bridge import CLONE_KEY, GapBridge, is_open, odometry_covariance, odometry_path
@@ -213,17 +214,7 @@ def test_measurement_jacobian_matches_finite_differences(imu_ids: tuple[str, ...
     m = br.close(copy.deepcopy(ekf))
     n = 1 if distance_only else 3
     assert m is not None and m.H.shape == (n, ekf.dim)
-    eps = 1e-6
-    J = np.zeros((n, ekf.dim))
-    for k in range(ekf.dim):
-        hs = []
-        for s in (eps, -eps):
-            e = copy.deepcopy(ekf)
-            dx = np.zeros(e.dim)
-            dx[k] = s
-            e._inject(dx)  # the filter's own injection (clones shifted by it too)
-            hs.append(br.close(e).h)
-        J[:, k] = (hs[0] - hs[1]) / (2 * eps)
+    J = fd_error_jacobian(ekf, lambda e: br.close(e).h)
     np.testing.assert_allclose(m.H, J, atol=1e-6 * max(1.0, float(np.abs(J).max())))
 
 

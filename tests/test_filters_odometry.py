@@ -10,6 +10,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from filterfactory import fd_error_jacobian
 
 from filters.odometry import BIAS_KEY, CLONE_KEY, OdometryYaw, default_pair
 from filters.state import ImuNoise
@@ -108,17 +109,7 @@ def test_measurement_jacobian_matches_finite_differences(car_noisy):
     odo = trk._odo
     m = odo.close(copy.deepcopy(ekf))
     assert m is not None and m.H.shape == (1, ekf.dim)
-    eps = 1e-6
-    J = np.zeros(ekf.dim)
-    for k in range(ekf.dim):
-        hs = []
-        for s in (eps, -eps):
-            e = copy.deepcopy(ekf)
-            dx = np.zeros(e.dim)
-            dx[k] = s
-            e._inject(dx)  # the filter's own injection: the IMU state by +dx, clones by -dx
-            hs.append(float(odo.close(e).h[0]))
-        J[k] = (hs[0] - hs[1]) / (2 * eps)
+    J = fd_error_jacobian(ekf, lambda e: odo.close(e).h)[0]
     np.testing.assert_allclose(m.H[0], J, atol=1e-6 * max(1.0, float(np.abs(J).max())))
     assert m.H[0, ekf.clone_index(CLONE_KEY)[0]] == 1.0  # the clone
     assert m.H[0, ekf.clone_index(BIAS_KEY)[0]] < -1.0  # minus the distance (6 m/s) on the bias
