@@ -39,6 +39,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import logging
+import shutil
 import statistics
 import subprocess
 import sys
@@ -53,9 +54,18 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+HANDLE_JS = "() => !!(window._handle && typeof window._handle.viewer_state === 'function')"
 STATE_JS = """() => { const h = window._handle;
   if (!h || typeof h.viewer_state !== "function") return null;
   try { return Array.from(h.viewer_state()); } catch (e) { return null; } }"""
+# every main-thread task longer than 50 ms of the page (the wasm viewer's frames under software WebGL),
+# recorded from the page's start: their durations are the viewer's frame cost, their spacing its frame
+# interval (a viewer that paints continuously runs one such task per frame)
+TASKS_JS = """(() => { window.__wekfTasks = [];
+  try { new PerformanceObserver(l => { for (const e of l.getEntries()) {
+      if (window.__wekfTasks.length < 200000) window.__wekfTasks.push([e.startTime, e.duration]); } })
+    .observe({type: "longtask", buffered: true}); } catch (e) {} })();"""
+TASKS_READ_JS = "() => [performance.timeOrigin, window.__wekfTasks || []]"
 TARGET_P95_S = 5.0
 TOGGLE_VISIBLE_S = 15.0
 LATE_CURRENT_S = 10.0
@@ -140,6 +150,25 @@ def pct(v: list[float], q: float) -> float:
     return s[min(len(s) - 1, round(q * (len(s) - 1)))] if s else float("nan")
 
 
+def frame_stats(page: Any, t_from: float, t_to: float) -> str:
+    """The page's long tasks (> 50 ms, :data:`TASKS_JS`) between wall times ``t_from`` and ``t_to``:
+    count, median / p95 duration, median spacing, main-thread busy share."""
+    try:
+        origin, tasks = page.evaluate(TASKS_READ_JS)
+    except Exception:  # noqa: BLE001 - page gone
+        return "no task record"
+    sel = [(origin / 1e3 + a / 1e3, d / 1e3) for a, d in tasks if t_from <= origin / 1e3 + a / 1e3 <= t_to]
+    if len(sel) < 2:
+        return f"{len(sel)} long tasks"
+    dur = [d for _, d in sel]
+    gaps = [b[0] - a[0] for a, b in zip(sel, sel[1:], strict=False)]
+    busy = sum(dur) / max(1e-9, t_to - t_from)
+    return (f"{len(sel)} long tasks ({len(sel) / (t_to - t_from):.2f}/s), duration median "
+            f"{statistics.median(dur):.2f} s p95 {pct(dur, 0.95):.2f} s, spacing median "
+            f"{statistics.median(gaps):.2f} s p95 {pct(gaps, 0.95):.2f} s, main thread busy "
+            f"{100 * busy:.0f} %")
+
+
 def main() -> int:  # noqa: C901 - one measurement script, top to bottom
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--duration", type=float, default=600.0, help="seconds of x1 replay measured (600)")
@@ -150,6 +179,10 @@ def main() -> int:  # noqa: C901 - one measurement script, top to bottom
     ap.add_argument("--memory-limit", default=None, help="the gRPC proxy's buffer (ServeConfig default)")
     ap.add_argument("--viewport", default="1280x720", help="viewer page WxH in CSS px (1280x720)")
     ap.add_argument("--load-timeout", type=float, default=240.0, help="wait for the viewer to load [s]")
+    ap.add_argument("--late-context", choices=("shared", "new"), default="shared",
+                    help="the late viewer: a second tab of the first one's browser profile (shared, a "
+                         "persistent profile: HTTP cache and compiled wasm shared with the first tab) or a "
+                         "fresh off-the-record profile in a second browser (new)")
     ap.add_argument("--screenshot", type=Path, default=None, help="save the viewer page (PNG) at the end")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
@@ -197,15 +230,22 @@ def main() -> int:  # noqa: C901 - one measurement script, top to bottom
                 sync_playwright() as pw:
             engine = srv.engine
             assert engine is not None
-            browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-            viewer = browser.new_page(viewport={"width": width, "height": height})
+            # a persistent profile, as a user's browser has (an off-the-record one keeps no compiled code)
+            profile = tempfile.mkdtemp(prefix="wekf-chromium-")
+            context = pw.chromium.launch_persistent_context(
+                profile, executable_path=CHROMIUM, args=CHROMIUM_ARGS,
+                viewport={"width": width, "height": height})
+            browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS) \
+                if args.late_context == "new" else None
+            context.add_init_script(TASKS_JS)
+            viewer = context.new_page()
             t_open = time.time()
             viewer.goto(srv.web_url)
             rid = engine.rr_stream.get_recording_id()
             while viewer_holds(viewer, rid) is None:
                 if time.time() > t_open + args.load_timeout:
                     print(f"the viewer did not report the recording within {args.load_timeout:.0f} s")
-                    browser.close()
+                    context.close()
                     return 2
                 viewer.wait_for_timeout(500)
             print(f"viewer loaded {time.time() - t_open:.1f} s after opening it; playing x1 for "
@@ -219,6 +259,8 @@ def main() -> int:  # noqa: C901 - one measurement script, top to bottom
             toggles: list[tuple[float, float, float | None]] = []  # (wall, event t, visible after s)
             late_page = None
             late: dict[str, float] = {}
+            # (s after the load, latency, t_first, t_last held)
+            late_lat: list[tuple[float, float | None, Any, Any]] = []
             late_got: dict[str, Any] = {}  # what a gRPC client connecting with the late viewer receives
             d_snap = tempfile.mkdtemp(prefix="wekf-late-")
             t_sent0, n_sent0 = time.time(), dict(sent)
@@ -250,12 +292,28 @@ def main() -> int:  # noqa: C901 - one measurement script, top to bottom
                     toggles.append((cmd.t_submit - time.perf_counter() + time.time(), engine.status.t, None))
                     next_toggle += args.toggle_every
                 if args.late > 0 and late_page is None and now >= t_play + args.late:
-                    late_page = browser.new_page(viewport={"width": width, "height": height})
+                    if args.late_context == "shared":
+                        late_page = context.new_page()
+                    else:
+                        assert browser is not None
+                        late_ctx = browser.new_context(viewport={"width": width, "height": height})
+                        late_ctx.add_init_script(TASKS_JS)
+                        late_page = late_ctx.new_page()
                     late["open"] = time.time()
+
+                    def finished(req: Any) -> None:
+                        if req.url.split("?", 1)[0].endswith(".wasm"):
+                            late.setdefault("wasm fetched", time.time())
+
+                    late_page.on("requestfinished", finished)
                     late_page.goto(srv.web_url)
                     snap = threading.Thread(target=snapshot, args=(srv.grpc_url, Path(d_snap) / "late.rrd",
                                                                    late_got), daemon=True)
                     snap.start()
+                if late_page is not None and "handle" not in late:
+                    with contextlib.suppress(Exception):
+                        if late_page.evaluate(HANDLE_JS):
+                            late["handle"] = time.time()
                 if late_page is not None and "current2" not in late:
                     lh = viewer_holds(late_page, rid)
                     if lh is not None and lh[1] is not None:
@@ -263,6 +321,7 @@ def main() -> int:  # noqa: C901 - one measurement script, top to bottom
                         late.setdefault("t_first", lh[0] if lh[0] is not None else float("nan"))
                         late.setdefault("t_engine_at_load", engine.status.t)
                         lv = srv.meter.latency_s(rid, lh[1])
+                        late_lat.append((time.time() - late["loaded"], lv, lh[0], lh[1]))
                         if lv is not None and lv <= TARGET_P95_S:
                             late.setdefault("current5", time.time())
                         if lv is not None and lv <= 2.0:
@@ -279,7 +338,21 @@ def main() -> int:  # noqa: C901 - one measurement script, top to bottom
             n_sent = {k: (m - n_sent0.get(k, (0, 0))[0], b - n_sent0.get(k, (0, 0))[1])
                       for k, (m, b) in sent.items()}
             wall_sent = time.time() - t_sent0
-            browser.close()
+            t_end = time.time()
+            print("viewer 1, frames while playing: " + frame_stats(viewer, t_play, t_end))
+            if late_page is not None:
+                t_l = late.get("loaded", t_end)
+                t_c = late.get("current5", t_end)
+                print("viewer 1, frames while viewer 2 loads: " + frame_stats(viewer, late["open"], t_l))
+                print("viewer 2, frames while loading: " + frame_stats(late_page, late["open"], t_l))
+                if t_c > t_l:
+                    print("viewer 1, frames while viewer 2 catches up: " + frame_stats(viewer, t_l, t_c))
+                    print("viewer 2, frames while catching up: " + frame_stats(late_page, t_l, t_c))
+                print("viewer 2, frames once current: " + frame_stats(late_page, t_c, t_end))
+            context.close()
+            if browser is not None:
+                browser.close()
+            shutil.rmtree(profile, ignore_errors=True)
             shed_hist = list(engine.shedder.history) if engine.shedder is not None else []
     finally:
         if load is not None:
@@ -312,20 +385,31 @@ def main() -> int:  # noqa: C901 - one measurement script, top to bottom
             loaded = late["loaded"]
 
             def after(c: float | None) -> str:
-                return "never" if c is None else f"{c - loaded:.1f} s after loading"
+                return ("never" if c is None else
+                        f"{c - late['open']:.1f} s after opening = {c - loaded:.1f} s after loading")
 
-            print(f"late viewer (opened {args.late:.0f} s in): loaded {load_s:.1f} s after opening; current "
-                  f"(<= 5 s) {after(c5)}, (<= 2 s) {after(c2)}; history it got: from "
+            steps = ", ".join(f"{k} {late[k] - late['open']:.1f} s" for k in ("wasm fetched", "handle")
+                              if k in late)
+            print(f"late viewer (opened {args.late:.0f} s in, {args.late_context} browser profile): {steps}, "
+                  f"loaded (holds the recording) {load_s:.1f} s after opening; current "
+                  f"(<= 5 s) {after(c5)}; (<= 2 s) {after(c2)}; history it got: from "
                   f"t={late['t_first']:.1f} s (engine at t={late['t_engine_at_load']:.1f} s)")
+            print("  late viewer after loading (s after load: latency s, held t_first..t_last): " + "; ".join(
+                f"{a:.0f}: {'-' if v is None else f'{v:.1f}'} ({lo if lo is None else round(lo, 1)}.."
+                f"{hi if hi is None else round(hi, 1)})" for a, v, lo, hi in late_lat[::4]))
             late_ok = c5 is not None and c5 - late["loaded"] <= LATE_CURRENT_S
+            late_open_ok = c5 is not None and c5 - late["open"] <= LATE_CURRENT_S
+            print(f"  late viewer current (<= 5 s) within {LATE_CURRENT_S:.0f} s: of loading "
+                  f"{'yes' if late_ok else 'NO'}, of opening {'yes' if late_open_ok else 'NO'}")
         else:
             print("late viewer: never reported the recording")
             late_ok = False
     msgs = sum(m for m, _ in n_sent.values())
     print(f"live sends over the replay: {msgs / wall_sent:.1f} messages/s, "
-          f"{sum(b for _, b in n_sent.values()) / wall_sent / 1024:.1f} KiB/s of arrow payload; per entity "
-          "(messages/s): " + ", ".join(f"{k} {m / wall_sent:.2f}" for k, (m, _) in
-                                      sorted(n_sent.items(), key=lambda kv: -kv[1][0])[:8]) + ", ...")
+          f"{sum(b for _, b in n_sent.values()) / wall_sent / 1024:.1f} KiB/s of arrow payload, "
+          f"{len(n_sent)} entities; per entity (messages/s, B/s of arrow payload):")
+    for k, (m, b) in sorted(n_sent.items(), key=lambda kv: (-kv[1][0], -kv[1][1])):
+        print(f"    {k:<34} {m / wall_sent:6.2f} msg/s {b / wall_sent:9.0f} B/s")
     if late_got:
         print("a gRPC client connecting with the late viewer received: " + ", ".join(
             f"{k} {v}" for k, v in late_got.items()))
