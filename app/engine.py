@@ -517,7 +517,7 @@ class ReplayEngine:
                 self._collect_and_log()  # the commands' events go out at once, the data rows are held
                 sent = self._generation != gen or any(c.kind == "seek" for c in cmds) or not self._playing
                 if sent:
-                    self._send_held()  # a new generation, a jump or a pause: show its data now, too
+                    self._send_held(True)  # a new generation, a jump or a pause: show all its data now, too
                 self._flush()
                 self._publish()
                 now = time.perf_counter()
@@ -556,13 +556,14 @@ class ReplayEngine:
         self._send_held()
         self._flush()
 
-    def _send_held(self) -> None:
-        """Live mode: send the data rows the logger holds (one message per entity), then let the
+    def _send_held(self, everything: bool = False) -> None:
+        """Live mode: send the data rows the logger holds (``everything``: also those a shed level holds
+        for longer, :attr:`RerunLogger.updates_every_s`; one message per entity), then let the
         shedder re-plan what the next sends carry from the viewer's measured backlog."""
         lg = self.logger
         if lg is None:
             return
-        lg.flush()
+        lg.flush(everything)
         if self.shedder is not None and self.rr_stream is not None:
             self.shedder.after_send(self.rr_stream.get_recording_id(), self.t)
             self._apply_plan()
@@ -572,8 +573,8 @@ class ReplayEngine:
         lg, sh = self.logger, self.shedder
         if lg is not None and sh is not None and self._live:
             p = sh.plan
-            lg.imu_stride, lg.imu_plots, lg.ellipses, lg.error_rate_hz = \
-                p.imu_stride, p.imu_plots, p.ellipses, p.error_rate_hz
+            lg.imu_stride, lg.imu_plots, lg.ellipses, lg.error_rate_hz, lg.updates_every_s = \
+                p.imu_stride, p.imu_plots, p.ellipses, p.error_rate_hz, p.updates_every_s
 
     def _flush(self) -> None:
         if self.rr_stream is not None:

@@ -21,6 +21,7 @@ ellipses at all. The ``.rrd`` file sink is never shed (``wekf replay`` writes ev
 from __future__ import annotations
 
 import bisect
+import statistics
 import threading
 import time
 from collections.abc import Callable
@@ -129,40 +130,50 @@ def decode_viewer_state(buf: bytes) -> list[ViewerRecording]:
 
 @dataclass(frozen=True)
 class ShedPolicy:
-    """Backlog thresholds [s of wall time]: step up a level above ``up_s[level]``, step down below
-    ``down_s[level - 1]`` (hysteresis: a level is not left the moment the backlog shrinks)."""
+    """Backlog thresholds [s of wall time beyond one viewer frame interval]: step up a level above
+    ``frame + up_s[level]``, step down below ``frame + down_s[level - 1]`` (hysteresis: a level is not
+    left the moment the backlog shrinks). ``frame`` is the viewer's measured frame interval
+    (:meth:`BacklogMeter.frame_s`): a viewer ingests only in its frames, so one that keeps up still
+    lacks up to one frame interval of sends whenever it is asked; only what is beyond that is a backlog
+    that grows. The backlog itself is the viewer's *ingest* backlog (:meth:`BacklogMeter.ingest_backlog_s`),
+    which does not count the batching interval: a viewer that holds everything sent has none, whatever
+    the level (thresholds on a backlog that counts the batch interval kept the shedder at its top level
+    for good once a level's batches were longer than the step-down threshold: docs/rerun-layout.md)."""
 
-    # level 0 -> 1 above 2 s, 1 -> 2 above 4 s. A third step (8 s batches above 8 s) is left out: idle, it
-    # held most sends at 8 s batches and raised every viewer's p95 latency (docs/rerun-layout.md)
-    up_s: tuple[float, ...] = (2.0, 4.0)
-    down_s: tuple[float, ...] = (1.0, 2.0)  # level 1 -> 0 below 1 s, 2 -> 1 below 2 s
+    up_s: tuple[float, ...] = (1.5, 3.0, 5.0)  # 0 -> 1, 1 -> 2, 2 -> 3
+    down_s: tuple[float, ...] = (0.5, 1.5, 3.0)  # 1 -> 0, 2 -> 1, 3 -> 2
     stale_s: float = 5.0  # a viewer report older than this is no measurement
     # a viewer page requested this long ago that has not reported yet is still loading (its wasm
     # compiles for tens of seconds on a slow machine, ingesting nothing): it counts as that far behind,
     # up to this age (a request that never turns into a viewer stops counting then)
     load_s: float = 180.0
+    max_frame_s: float = 10.0  # the frame interval used in the thresholds is capped here
 
     def __post_init__(self) -> None:
         if len(self.up_s) != len(self.down_s) or not self.up_s:
             raise ValueError("ShedPolicy: up_s and down_s need one threshold per level")
         if any(not 0 <= d < u for d, u in zip(self.down_s, self.up_s, strict=True)):
             raise ValueError("ShedPolicy: each down_s threshold must be below its up_s one")
+        if not self.max_frame_s >= 0:
+            raise ValueError("ShedPolicy.max_frame_s must be >= 0")
 
     @property
     def max_level(self) -> int:
         return len(self.up_s)
 
 
-def shed_level(backlog_s: float | None, level: int, policy: ShedPolicy) -> int:
-    """The shedding level after a backlog measurement (``None``: no measurement -> 0, nothing shed).
+def shed_level(backlog_s: float | None, level: int, policy: ShedPolicy, frame_s: float = 0.0) -> int:
+    """The shedding level after a backlog measurement (``None``: no measurement -> 0, nothing shed),
+    for a viewer that draws a frame every ``frame_s`` seconds (the thresholds are beyond that).
 
     Moves at most one level per measurement, so a single slow frame does not drop everything."""
     if backlog_s is None or backlog_s != backlog_s:  # None or NaN
         return 0
+    frame = min(max(frame_s, 0.0), policy.max_frame_s) if frame_s == frame_s else 0.0
     level = min(max(level, 0), policy.max_level)
-    if level < policy.max_level and backlog_s > policy.up_s[level]:
+    if level < policy.max_level and backlog_s > frame + policy.up_s[level]:
         return level + 1
-    if level > 0 and backlog_s < policy.down_s[level - 1]:
+    if level > 0 and backlog_s < frame + policy.down_s[level - 1]:
         return level - 1
     return level
 
@@ -177,22 +188,27 @@ class LivePlan:
     imu_plots: bool  # send the IMU plots at all
     ellipses: bool  # send the covariance ellipses
     error_rate_hz: float  # rows a second of each run's error plot (the filter runs at the IMU rate)
+    # NIS, chi-square bounds and WMINet fixes held until they span this much recording time (0: every send)
+    updates_every_s: float = 0.0
 
 
 def live_plan(level: int, live_log_s: float) -> LivePlan:
     """Level 0: everything every ``live_log_s``, the error plot at 20 Hz (a display rate; the filter
     runs at the IMU rate); 1: batches twice as long, IMU plots 4x coarser, errors at 10 Hz; 2: batches
-    four times as long, no IMU plots, no covariance ellipses, errors at 5 Hz; 3 (and above): as 2 in
-    batches eight times as long. Tracks, position markers, GNSS and WMINet fixes, NIS and events are
-    always sent (events at once, whatever the level). Why longer batches: each send is one message per
-    entity, and a slow viewer's ingest is bounded in messages, not bytes (docs/rerun-layout.md)."""
+    twice as long, no IMU plots, no covariance ellipses, errors at 5 Hz, and the NIS plots and WMINet
+    fixes once per eight ``live_log_s`` (tracks, markers, errors and GNSS stay as fresh as at level 1);
+    3 (and above): as 2 in batches four times as long. Tracks, position markers, GNSS fixes and events
+    are always sent (events at once, whatever the level). Why: each send is one message per entity, and
+    a slow viewer's ingest is bounded in messages, not bytes (docs/rerun-layout.md); a batch interval
+    B puts the newest data shown up to B behind, so the levels cut entities per send before they
+    lengthen B."""
     if level <= 0:
         return LivePlan(0, live_log_s, 1, True, True, 20.0)
     if level == 1:
         return LivePlan(1, 2.0 * live_log_s, 4, True, True, 10.0)
     if level == 2:
-        return LivePlan(2, 4.0 * live_log_s, 1, False, False, 5.0)
-    return LivePlan(level, 8.0 * live_log_s, 1, False, False, 5.0)
+        return LivePlan(2, 2.0 * live_log_s, 1, False, False, 5.0, 8.0 * live_log_s)
+    return LivePlan(level, 4.0 * live_log_s, 1, False, False, 5.0, 8.0 * live_log_s)
 
 
 # --- the meter -------------------------------------------------------------------------------------
@@ -207,6 +223,7 @@ class BacklogMeter:
     counting then). Why the slowest: a viewer that ingests less than is sent falls behind without bound
     however fast the others are, and shedding is what lets it catch up."""
 
+    FRAME_REPORTS = 9  # report spacings of the last this many reports give a viewer's frame interval
     MAX_VIEWERS = 64  # reports from more distinct ids than this drop the stalest (a page reload is a new id)
 
     def __init__(self, policy: ShedPolicy | None = None, clock: Callable[[], float] | None = None) -> None:
@@ -216,6 +233,7 @@ class BacklogMeter:
         self._sent: dict[str, tuple[list[float], list[float]]] = {}  # recording id -> (t, wall)
         # viewer id -> recording id -> (t_last, wall of the report)
         self._viewers: dict[str, dict[str, tuple[float, float]]] = {}
+        self._report_walls: dict[str, list[float]] = {}  # viewer id -> its last reports' wall times
         self._loading: list[float] = []  # wall times of viewer pages requested that have not reported yet
         self.reports = 0
 
@@ -250,8 +268,12 @@ class BacklogMeter:
                 if r.t_last is not None:
                     held[rid] = (r.t_last, now)
             self._viewers[viewer] = held  # newest report last (dicts keep insertion order)
+            walls = self._report_walls.pop(viewer, [])
+            self._report_walls[viewer] = (walls + [now])[-self.FRAME_REPORTS:]
             while len(self._viewers) > self.MAX_VIEWERS:
-                del self._viewers[next(iter(self._viewers))]
+                old = next(iter(self._viewers))
+                del self._viewers[old]
+                self._report_walls.pop(old, None)
 
     def backlog_s(self, recording_id: str) -> float | None:
         """Wall seconds since the engine sent the newest data the slowest fresh viewer holds of
@@ -263,6 +285,42 @@ class BacklogMeter:
                      if recording_id in v and now - v[recording_id][1] <= self.policy.stale_s]
             loading = [now - w for w in self._loading if now - w <= self.policy.load_s]
         lags = [lag for lag in (self.latency_s(recording_id, t) for t in views) if lag is not None]
+        return max(lags + loading) if lags or loading else None
+
+    def frame_s(self) -> float:
+        """The slowest fresh viewer's frame interval [s]: the median spacing of its last reports (the
+        probe posts once a second, but only between the viewer's frames, which under software rendering
+        are seconds apart); 0 without two reports."""
+        now = self._clock()
+        with self._lock:
+            spans = []
+            for walls in self._report_walls.values():
+                if len(walls) >= 2 and now - walls[-1] <= self.policy.stale_s:
+                    spans.append(statistics.median(b - a for a, b in zip(walls, walls[1:], strict=False)))
+        return max(spans, default=0.0)
+
+    def ingest_backlog_s(self, recording_id: str) -> float | None:
+        """What the shedder acts on: wall seconds since the engine made the oldest send of which the
+        slowest fresh viewer holds nothing (0 when it holds some of every send; ``None`` without a fresh
+        report); a viewer still loading counts as behind by the time since its page was requested.
+
+        Unlike :meth:`latency_s` this does not count the rows the engine holds between sends: a viewer
+        holding data newer than the previous send's time has (some of) the last send, whatever the
+        batch interval, so a level with long batches does not look like a viewer that lags."""
+        now = self._clock()
+        with self._lock:
+            views = [v[recording_id][0] for v in self._viewers.values()
+                     if recording_id in v and now - v[recording_id][1] <= self.policy.stale_s]
+            loading = [now - w for w in self._loading if now - w <= self.policy.load_s]
+            sent = self._sent.get(recording_id)
+            lags = []
+            if sent is not None:
+                ts, walls = sent
+                for t_view in views:
+                    # send j carries the rows in (ts[j-1], ts[j]]: the viewer has some of it once it holds
+                    # a time past ts[j-1]; the first send it has none of is one past the last such j
+                    j = bisect.bisect_left(ts, t_view - 1e-9) + 1
+                    lags.append(0.0 if j >= len(ts) else max(0.0, now - walls[j]))
         return max(lags + loading) if lags or loading else None
 
     def latency_s(self, recording_id: str, t_view: float) -> float | None:
@@ -280,7 +338,8 @@ class BacklogMeter:
 class Shedder:
     """The engine's side: after each live send, note it and re-plan from the measured backlog.
 
-    ``history`` keeps ``(wall time, backlog [s] or None, level)`` of every re-plan (benchmarks read it).
+    ``history`` keeps ``(wall time, ingest backlog [s] or None, level, frame interval [s])`` of every
+    re-plan (benchmarks read it).
     ``enabled=False`` measures only and stays at level 0 (a diagnostic: what the viewer does unshed).
     """
 
@@ -289,15 +348,16 @@ class Shedder:
         self.live_log_s = live_log_s
         self.enabled = enabled
         self.plan = live_plan(0, live_log_s)
-        self.history: list[tuple[float, float | None, int]] = []
+        self.history: list[tuple[float, float | None, int, float]] = []
 
     def after_send(self, recording_id: str, t_sent: float) -> LivePlan:
         """The engine sent everything up to recording time ``t_sent``: the plan for the next sends."""
         self.meter.sent(recording_id, t_sent)
-        backlog = self.meter.backlog_s(recording_id)
-        level = shed_level(backlog, self.plan.level, self.meter.policy) if self.enabled else 0
+        backlog = self.meter.ingest_backlog_s(recording_id)
+        frame = self.meter.frame_s()
+        level = shed_level(backlog, self.plan.level, self.meter.policy, frame) if self.enabled else 0
         if level != self.plan.level:
             self.plan = live_plan(level, self.live_log_s)
         if len(self.history) < 100_000:
-            self.history.append((time.time(), backlog, level))
+            self.history.append((time.time(), backlog, level, frame))
         return self.plan

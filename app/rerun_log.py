@@ -194,6 +194,8 @@ class RerunLogger:
     imu_plots: bool = True
     ellipses: bool = True
     error_rate_hz: float = 0.0  # > 0: the error plot's rows decimated to this rate (0: every epoch)
+    # live (hold): NIS, bounds and WMINet fixes held until they span this much recording time (0: each send)
+    updates_every_s: float = 0.0
     _rec_t: float = field(default=-np.inf, init=False)  # recording streams sent up to here
     _imu_shed_from: float | None = field(default=None, init=False)  # IMU plots not sent after this time
     _cursors: dict[str, _Cursor] = field(default_factory=dict, init=False)
@@ -205,6 +207,7 @@ class RerunLogger:
         self._rec_req = -np.inf  # recording streams requested up to here (== _rec_t unless deferring)
         self._pending = _Pending()
         self._map = _MapRows()
+        self._slow: dict[str, list[tuple[Any, ...]]] = {}  # live updates held for updates_every_s, per run
         self._gt_en: tuple[np.ndarray, np.ndarray] | None = None
         try:  # held-back rows are measured from here
             self._drained_t = float(self.recording.t_start)
@@ -246,10 +249,11 @@ class RerunLogger:
         if self._pending.t_hi - self._drained_t >= self.config.defer_batch_s:
             self.flush()
 
-    def flush(self) -> None:
-        """Send every held-back row (no-op when not deferring or nothing is held)."""
+    def flush(self, everything: bool = False) -> None:
+        """Send every held-back row (no-op when not deferring or nothing is held); live, the update rows
+        of ``updates_every_s`` only once they span it, or with ``everything``."""
         pend = self._pending
-        if pend.empty():
+        if pend.empty() and not (everything and self._slow):
             return
         self._pending = _Pending()
         if np.isfinite(pend.t_hi):
@@ -259,7 +263,7 @@ class RerunLogger:
         for run, parts in pend.runs.items():
             t, p, P, et, e = (np.concatenate([x[i] for x in parts]) for i in range(5))
             self._send_run(run, t, p, P, et, e)
-        for run, uparts in pend.updates.items():
+        for run, uparts in self._due_updates(pend.updates, everything).items():
             t, kind, nis, dof = (np.concatenate([x[i] for x in uparts]) for i in range(4))
             if all(x[4] is None for x in uparts):
                 z = None
@@ -271,6 +275,27 @@ class RerunLogger:
             self._send_events(np.concatenate([e[0] for e in pend.events]),
                               [s for e in pend.events for s in e[1]], [s for e in pend.events for s in e[2]])
         self._flush_map()
+
+    def _at_end(self) -> bool:
+        """The recording streams have been requested up to the recording's end."""
+        try:
+            return self._rec_req >= float(self.recording.t_end) - 1e-9
+        except ValueError:
+            return True
+
+    def _due_updates(self, new: dict[str, list[tuple[Any, ...]]],
+                     everything: bool = False) -> dict[str, list[tuple[Any, ...]]]:
+        """The update rows to send now: live with ``updates_every_s``, ``new`` joins the held ones, which
+        go out once they span that much recording time (or the recording has been sent to its end);
+        otherwise everything held and ``new``."""
+        for run, parts in new.items():
+            self._slow.setdefault(run, []).extend(parts)
+        if self.hold and self.updates_every_s > 0 and not (everything or self._at_end()):
+            ts = [float(x[0][i]) for ps in self._slow.values() for x in ps if len(x[0]) for i in (0, -1)]
+            if not ts or max(ts) - min(ts) < self.updates_every_s:
+                return {}
+        due, self._slow = self._slow, {}
+        return due
 
     # -- the map (live: held for live_map_s)
     def _map_held(self) -> bool:
@@ -302,11 +327,7 @@ class RerunLogger:
         m = self._map
         if not (m.points or m.lines):
             return
-        try:
-            at_end = self._rec_req >= float(self.recording.t_end) - 1e-9
-        except ValueError:
-            at_end = True
-        if not (at_end or m.t_hi - m.t_lo >= self.config.live_map_s):
+        if not (self._at_end() or m.t_hi - m.t_lo >= self.config.live_map_s):
             return
         self._map = _MapRows()
         held, self.hold = self.hold, False  # send now
@@ -548,7 +569,10 @@ class RerunLogger:
             dofs, inv = np.unique(dof[sel], return_inverse=True)
             bounds = np.array([self._bound(int(d)) for d in dofs])[inv]
             self._send(run_nis(run, str(k)), t[sel], rr.Scalars.columns(scalars=nis[sel]))
-            self._send(run_nis_bound(run, str(k)), t[sel], rr.Scalars.columns(scalars=bounds))
+            # live, only the bounds the default blueprint shows (the first run's: a bound depends only on
+            # the update's dof, so every run's is the same line); a file has every run's
+            if not self.hold or run == self.runs[0]:
+                self._send(run_nis_bound(run, str(k)), t[sel], rr.Scalars.columns(scalars=bounds))
         if z_n is not None:
             sel = np.flatnonzero((kind == "wminet") & np.all(np.isfinite(z_n), axis=-1))
             if sel.size:

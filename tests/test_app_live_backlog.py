@@ -52,19 +52,31 @@ def test_shed_level_steps_up_and_down_with_hysteresis():
     assert shed_level(1.5, 2, pol) == 1  # below 2 s: down one
     assert shed_level(1.5, 1, pol) == 1  # between 1 and 2 s at level 1: hold (hysteresis)
     assert shed_level(0.5, 1, pol) == 0
+    # a viewer drawing a frame every 2 s lacks up to 2 s of sends while keeping up: thresholds beyond that
+    assert shed_level(3.9, 0, pol, frame_s=2.0) == 0
+    assert shed_level(4.1, 0, pol, frame_s=2.0) == 1
+    assert shed_level(2.9, 1, pol, frame_s=2.0) == 0  # below 2 + 1 s
+    assert shed_level(3.5, 1, pol, frame_s=2.0) == 1  # between 3 and 6 s: hold
+    assert shed_level(6.1, 1, pol, frame_s=2.0) == 2
+    assert shed_level(13.0, 0, pol, frame_s=60.0) == 1  # the frame interval counts up to max_frame_s (10 s)
+    assert shed_level(11.9, 0, pol, frame_s=float("nan")) == 1  # no frame estimate: 0
     with pytest.raises(ValueError):
         ShedPolicy(up_s=(2.0,), down_s=(3.0,))
+    with pytest.raises(ValueError):
+        ShedPolicy(max_frame_s=-1.0)
 
 
 def test_live_plan_sends_less_at_each_level():
     from dataclasses import astuple
 
-    # (level, send every [s], IMU stride, IMU plots, ellipses, error rows a second)
-    assert astuple(live_plan(0, 1.0)) == (0, 1.0, 1, True, True, 20.0)
-    assert astuple(live_plan(1, 1.0)) == (1, 2.0, 4, True, True, 10.0)
-    assert astuple(live_plan(2, 1.0)) == (2, 4.0, 1, False, False, 5.0)
-    assert astuple(live_plan(3, 1.0)) == (3, 8.0, 1, False, False, 5.0)
-    assert astuple(live_plan(5, 0.5)) == (5, 4.0, 1, False, False, 5.0)
+    # (level, send every [s], IMU stride, IMU plots, ellipses, error rows a second, NIS/WMINet every [s])
+    assert astuple(live_plan(0, 1.0)) == (0, 1.0, 1, True, True, 20.0, 0.0)
+    assert astuple(live_plan(1, 1.0)) == (1, 2.0, 4, True, True, 10.0, 0.0)
+    # level 2 cuts entities per send, not the batch interval (which is what the newest data lags by)
+    assert astuple(live_plan(2, 1.0)) == (2, 2.0, 1, False, False, 5.0, 8.0)
+    assert astuple(live_plan(3, 1.0)) == (3, 4.0, 1, False, False, 5.0, 8.0)
+    assert astuple(live_plan(5, 0.5)) == (5, 2.0, 1, False, False, 5.0, 4.0)
+    assert ShedPolicy().max_level == 3
 
 
 class _Clock:
@@ -90,6 +102,44 @@ def test_backlog_meter_is_the_age_of_the_first_send_the_viewer_lacks():
     assert m.backlog_s("other") is None  # another generation: no report for it
     clk.now += 6.0
     assert m.backlog_s("r1") is None  # the report went stale (viewer closed or hidden)
+
+
+def test_ingest_backlog_does_not_count_the_batch_interval():
+    """Sends every 4 s (a shed level): a viewer holding rows newer than the previous send's time has
+    (some of) the newest send: no ingest backlog, while its latency (what the benchmark reads: how
+    stale the newest data it shows is) counts the time since that send; one that holds only the
+    previous send's rows lacks the newest one."""
+    clk = _Clock()
+    m = BacklogMeter(ShedPolicy(stale_s=5.0), clock=clk)
+    for k in range(5):  # data up to t = 4, 8, ... 20, sent at wall 100, 104, ... 116
+        m.sent("r1", 4.0 * (k + 1))
+        clk.now += 4.0
+    clk.now -= 1.0  # now = 119, 3 s after the last send
+    m.report([ViewerRecording("Recording:wekf:r1", 0.0, 19.96, 19.96)])  # the last row of t <= 20
+    assert m.ingest_backlog_s("r1") == 0.0
+    assert m.latency_s("r1", 19.96) == pytest.approx(3.0)  # shows data from the send 3 s ago
+    m.report([ViewerRecording("Recording:wekf:r1", 0.0, 15.9, 15.9)])  # only up to the send of t=16
+    assert m.ingest_backlog_s("r1") == pytest.approx(3.0)  # lacks the send made at wall 116
+    assert m.latency_s("r1", 15.9) == pytest.approx(7.0)  # ... and counts from the one before
+    m.report([ViewerRecording("Recording:wekf:r1", 0.0, 16.0, 16.0)])  # exactly up to t = 16
+    assert m.ingest_backlog_s("r1") == pytest.approx(3.0)
+
+
+def test_frame_interval_is_the_slowest_viewers_median_report_spacing():
+    clk = _Clock()
+    m = BacklogMeter(ShedPolicy(stale_s=5.0), clock=clk)
+    assert m.frame_s() == 0.0
+    for dt in (1.0, 3.0, 2.0, 2.5, 9.0):  # one long frame does not move the median
+        clk.now += dt
+        m.report([], viewer="slow")
+    clk.now += 1.0
+    m.report([], viewer="fast")
+    clk.now += 1.0
+    m.report([], viewer="fast")
+    assert m.frame_s() == pytest.approx(2.75)  # spacings 3, 2, 2.5, 9 of the slow page: median 2.75
+    clk.now += 4.0  # the slow page's last report is now 6 s old: stale
+    m.report([], viewer="fast")
+    assert m.frame_s() == pytest.approx(2.5)  # only the fast page's 1 and 4 s
 
 
 def test_backlog_is_the_slowest_fresh_viewers():
@@ -132,8 +182,13 @@ def test_a_loading_viewer_counts_as_behind_until_it_reports():
     clk.now += 7.0
     m.report([ViewerRecording("Recording:wekf:r1", 0.0, 19.0, 19.0)], viewer="first")  # not the new one
     assert m.backlog_s("r1") == pytest.approx(7.0)
-    sh = Shedder(m, live_log_s=1.0)
-    assert [sh.after_send("r1", 19.0).level for _ in range(4)] == [1, 2, 2, 2]  # 7 s: above 4, not 8
+    for _ in range(2):  # the first page reports once a second: its frame interval is 1 s
+        clk.now += 1.0
+        m.report([ViewerRecording("Recording:wekf:r1", 0.0, 19.0, 19.0)], viewer="first")
+    assert m.frame_s() == pytest.approx(1.0)  # the median of its report spacings 7, 1, 1
+    assert m.ingest_backlog_s("r1") == pytest.approx(9.0)  # the loading page, requested 9 s ago
+    sh = Shedder(m, live_log_s=1.0)  # default thresholds 1 + (1.5, 3, 5) s: 9 s is above all three
+    assert [sh.after_send("r1", 19.0).level for _ in range(4)] == [1, 2, 3, 3]
     m.report([ViewerRecording("Recording:wekf:r1", 0.0, 19.0, 19.0)], viewer="late")  # it has loaded
     assert m.backlog_s("r1") == 0.0
     m.page_requested()  # a request that never becomes a viewer
@@ -147,21 +202,25 @@ def test_shedder_escalates_while_the_viewer_falls_behind_and_recovers():
     m = BacklogMeter(clock=clk)
     sh = Shedder(m, live_log_s=1.0)
     levels = []
-    for k in range(12):
+    for k in range(16):
         clk.now += 1.0
-        # the viewer ingests a fifth of real time until k = 8 (falls behind), then catches up
-        m.report([ViewerRecording("Recording:wekf:g0", 0.0, 0.2 * k if k < 8 else k - 1.0, None)])
+        # one report a second (frame interval 1 s); the viewer ingests a fifth of real time until k = 10
+        # (falls behind), then holds part of the newest send
+        m.report([ViewerRecording("Recording:wekf:g0", 0.0, 0.2 * k if k < 11 else k - 0.5, None)])
         levels.append(sh.after_send("g0", float(k)).level)
-    # the viewer lacks the sends of 0, 0, 1, 2, 3, 3, 4, 5 s ago, then none: up above 2 s and above
-    # 4 s (4.0 itself is not above), down one level per send once it has everything
-    assert [h[1] for h in sh.history] == [0.0, 0.0, 1.0, 2.0, 3.0, 3.0, 4.0, 5.0, 0.0, 0.0, 0.0, 0.0]
-    assert levels == [0, 0, 0, 0, 1, 1, 1, 2, 1, 0, 0, 0]
+    # the oldest send it has nothing of: made 0, 0, 0, 1, 2, 3, 3, 4, 5, 6, 7 s ago, then none
+    assert [h[1] for h in sh.history] == [0, 0, 0, 1.0, 2.0, 3.0, 3.0, 4.0, 5.0, 6.0, 7.0, 0, 0, 0, 0, 0]
+    assert [h[3] for h in sh.history][:3] == [0.0, 1.0, 1.0]  # one report: no frame interval yet
+    # up above 1 s (the frame) + 1.5 / 3 / 5 s (4.0 is not above 4), down below 1 + 0.5 / 1.5 / 3 s, one
+    # level per send
+    assert levels == [0, 0, 0, 0, 0, 1, 1, 1, 2, 2, 3, 2, 1, 0, 0, 0]
     off = Shedder(BacklogMeter(clock=clk), live_log_s=1.0, enabled=False)
     for k in range(1, 12):
         clk.now += 1.0
         off.meter.report([ViewerRecording("Recording:wekf:g0", 0.0, 0.0, None)])  # a stuck viewer
         assert off.after_send("g0", float(k)).level == 0  # measures, never sheds
-    assert off.history[-1][1] == pytest.approx(10.0)  # lacks the send of t=1, made 10 s ago
+    # it holds a row of the first send (t <= 1): it lacks the one of t=2, made 9 s ago
+    assert off.history[-1][1] == pytest.approx(9.0)
 
 
 def test_viewer_probe_serves_the_page_with_the_probe_and_takes_reports():
@@ -203,6 +262,93 @@ def test_viewer_probe_serves_the_page_with_the_probe_and_takes_reports():
         assert meter._loading == []  # ... and it has loaded
         meter.sent("exp1", 1705.99)
         assert meter.backlog_s("exp1") == 0.0
+    finally:
+        probe.close()
+        up.shutdown()
+        up.server_close()
+
+
+RERUN_INDEX = b"""<html><head><script>
+      delete WebAssembly.instantiateStreaming;
+    </script>
+    <script src="re_viewer.js"></script></head><body><script>
+        async function wasm_with_progress() {
+          const response = await fetch("./re_viewer_bg.wasm");
+          let loaded = 0;
+          const res = new Response(new ReadableStream({}), {status: response.status});
+          for (const [key, value] of response.headers.entries()) {
+            res.headers.set(key, value);
+          }
+          wasm_bindgen(res)
+            .then(() => on_wasm_loaded());
+        }
+</script></body></html>"""
+
+
+def test_patch_viewer_page_streams_the_wasm_from_versioned_urls():
+    """rerun's page (its lines as in rerun-sdk 0.41) gets versioned asset URLs, keeps
+    instantiateStreaming and hands wasm-bindgen the fetched response itself; a page without those lines
+    is left as it is."""
+    from app.viewer_probe import patch_viewer_page
+
+    out = patch_viewer_page(RERUN_INDEX, "abc123")
+    assert b"delete WebAssembly.instantiateStreaming" not in out
+    assert b'<script src="re_viewer.js?v=abc123"></script>' in out
+    assert b'fetch("./re_viewer_bg.wasm?v=abc123")' in out
+    assert b"new Response(" not in out and b"res.headers.set" not in out  # no synthetic copy
+    assert b"const res = response;" in out and b"wasm_bindgen(res)" in out
+    assert out.endswith(b"on_wasm_loaded());\n        }\n</script></body></html>")
+    other = RERUN_INDEX.replace(b"delete WebAssembly.instantiateStreaming;", b"")
+    assert patch_viewer_page(other, "abc123") == other  # not all four places: unchanged
+    assert patch_viewer_page(b"<html><body>viewer</body></html>", "v") == b"<html><body>viewer</body></html>"
+
+
+def test_viewer_probe_serves_versioned_viewer_files_as_immutable():
+    """The page names the JS and wasm under ?v=<hash of their contents>; those URLs are answered from
+    memory with an immutable cache header (a second tab reuses the compiled wasm), others as before."""
+    import hashlib
+    import threading
+    import urllib.request
+    from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+    from app.viewer_probe import IMMUTABLE, ViewerProbe
+
+    hits: list[str] = []
+    files = {"/re_viewer.js": (b"js()", "text/javascript"),
+             "/re_viewer_bg.wasm": (b"\x00asm-1", "application/wasm")}
+
+    class Upstream(BaseHTTPRequestHandler):
+        def log_message(self, *a):
+            pass
+
+        def do_GET(self):
+            hits.append(self.path)
+            body, ctype = files.get(self.path, (RERUN_INDEX, "text/html"))
+            self.send_response(200)
+            self.send_header("Content-Type", ctype)
+            self.send_header("Content-Length", str(len(body)))
+            self.end_headers()
+            self.wfile.write(body)
+
+    up = ThreadingHTTPServer(("127.0.0.1", 0), Upstream)
+    threading.Thread(target=up.serve_forever, daemon=True).start()
+    probe = ViewerProbe("127.0.0.1", 0, f"http://127.0.0.1:{up.server_address[1]}", BacklogMeter())
+    try:
+        base = f"http://127.0.0.1:{probe.port}"
+        v = hashlib.sha256(b"js()" + b"\x00asm-1").hexdigest()[:16]
+        page = urllib.request.urlopen(base + "/", timeout=10).read()
+        assert f'fetch("./re_viewer_bg.wasm?v={v}")'.encode() in page
+        n_up = len(hits)
+        for _ in range(2):  # a second tab: from memory, not from the child again
+            with urllib.request.urlopen(base + f"/re_viewer_bg.wasm?v={v}", timeout=10) as r:
+                assert r.read() == b"\x00asm-1"
+                assert r.headers["Cache-Control"] == IMMUTABLE
+                assert r.headers["Content-Type"] == "application/wasm"
+        assert len(hits) == n_up
+        with urllib.request.urlopen(base + "/re_viewer_bg.wasm?v=stale", timeout=10) as r:
+            assert r.headers["Cache-Control"] == "no-cache"  # another version: forwarded, not cached
+        with urllib.request.urlopen(base + "/favicon.ico", timeout=10) as r:
+            assert r.headers["Cache-Control"] == "no-cache"
     finally:
         probe.close()
         up.shutdown()

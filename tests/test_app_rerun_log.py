@@ -256,3 +256,50 @@ def test_live_map_rows_are_held_for_live_map_s_and_all_arrive(tmp_path):
     _, strips = _read(out["held"], "/map/runs/ekf", "line_strings")
     pieces = [np.asarray(st[0]) for st in strips]
     assert sum(len(q) for q in pieces) - (len(pieces) - 1) == t.size
+
+
+def test_live_update_rows_held_and_bounds_once_file_complete():
+    """Live (``hold``) with ``updates_every_s`` (shedding level 2), the NIS rows and WMINet fixes go out
+    once they span that much recording time (and at the recording's end): fewer messages, every row; a
+    NIS bound goes out only for the first run (the one the default blueprint shows). Without ``hold``
+    (a file) every run's bound and every row is sent with its slice."""
+    R = tiny_recording(duration=12.0)
+    runs = ("ekf", "wekf")
+    t_u = np.arange(0.1, 12.0, 0.2)  # 5 Hz GNSS updates of both runs, WMINet fixes of wekf at 1 Hz
+    t_w = np.arange(0.5, 12.0, 1.0)
+    sent = {}
+    for name, hold, every in (("file", False, 0.0), ("live", True, 4.0)):
+        s = _RowStream()
+        lg = L.RerunLogger(s, R, runs, L.LayoutConfig(), hold=hold, updates_every_s=every)
+        for k in range(12):
+            t1 = float(R.t_end) if k == 11 else float(k + 1)
+            lg.log_recording(t1)
+            for run in runs:
+                sel = (t_u > k) & (t_u <= t1)
+                lg.log_updates(run, t_u[sel], np.full(sel.sum(), "gnss"), np.full(sel.sum(), 1.5),
+                               np.full(sel.sum(), 2))
+            sel = (t_w > k) & (t_w <= t1)
+            z = np.column_stack([t_w[sel], -t_w[sel], np.zeros(sel.sum())])
+            lg.log_updates("wekf", t_w[sel], np.full(sel.sum(), "wminet"), np.full(sel.sum(), 2.0),
+                           np.full(sel.sum(), 3), z)
+            if hold:
+                lg.flush()
+        sent[name] = s.rows
+    def rows(name, path):
+        return [t for p, t, _ in sent[name] if p == path]
+    for path in ("nis/ekf/gnss", "nis/wekf/gnss", "nis/wekf/wminet", "world/runs/wekf/wminet"):
+        f, v = rows("file", path), rows("live", path)
+        assert np.array_equal(np.concatenate(f), np.concatenate(v)), path  # every row, in order
+        assert len(f) == 12 and len(v) <= 4, (path, len(f), len(v))  # 12 sends vs 12 s / 4 s
+    assert np.array_equal(np.concatenate(rows("file", "nis/ekf/gnss_bound95")),
+                          np.concatenate(rows("live", "nis/ekf/gnss_bound95")))
+    assert len(rows("file", "nis/wekf/gnss_bound95")) == len(rows("file", "nis/wekf/wminet_bound95")) == 12
+    assert rows("live", "nis/wekf/gnss_bound95") == [] and rows("live", "nis/wekf/wminet_bound95") == []
+    # a pause, a jump or a new generation sends what is held at once (engine: _send_held(everything))
+    s = _RowStream()
+    lg = L.RerunLogger(s, R, runs, L.LayoutConfig(), hold=True, updates_every_s=4.0)
+    lg.log_updates("ekf", t_u[:3], np.full(3, "gnss"), np.full(3, 1.5), np.full(3, 2))
+    lg.flush()
+    assert [p for p, _, _ in s.rows if p.startswith("nis/")] == []
+    lg.flush(everything=True)
+    assert [p for p, _, _ in s.rows if p.startswith("nis/")] == ["nis/ekf/gnss", "nis/ekf/gnss_bound95"]
