@@ -163,11 +163,13 @@ class ServeConfig:
     speed: float = 1.0
     # the gRPC proxy's buffer for viewers that connect late (the oldest messages are dropped beyond it;
     # the blueprint never, static rows only once the blueprint alone fills it): bounded, so a late viewer
-    # ingests the recent window, not the whole session. Bytes here are messages (~1.7 KiB each, chunk
-    # overhead): the blueprint takes ~150 kB, the rest holds ~200 messages, the last ~8 s of the unshed
-    # stream or ~40 s of the shed one, what a software-rendered viewer ingests in a few frames (measured
-    # rates and the trade-off: docs/rerun-layout.md "Live stream"). A file sink is not bound.
-    memory_limit: str = "512KiB"
+    # ingests the recent window, not the whole session, before the live stream. Bytes here are messages
+    # (~1.7 KiB each, chunk overhead): the blueprint and the static rows take ~200 kB, the rest holds ~50
+    # data messages, the last few seconds unshed or ~20 s shed: what a software-rendered viewer, which
+    # ingests a few messages per frame, takes in a few frames (512 KiB held ~200 and cost a late viewer
+    # tens of seconds before its first live message; docs/rerun-layout.md "Live stream"). A file sink is
+    # not bound.
+    memory_limit: str = "256KiB"
     newest_first: bool = True  # a viewer that connects late gets the newest messages first
     shed: bool = True  # shed what the web viewer cannot keep up with (its backlog is measured either way)
     # seconds of history the live top-down view, map, error and NIS plots show (None: all; see

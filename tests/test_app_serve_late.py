@@ -56,13 +56,14 @@ def test_a_late_client_gets_only_the_recent_window(tmp_path):
         late = snapshot_proxy(server.grpc_url, tmp_path / "late.rrd", wait_s=4.0)
     size = late.stat().st_size
     temporal, (t_lo, t_hi), static, blueprint = _chunks(late)
-    limit = 512 * 1024
-    assert cfg.memory_limit == "512KiB"
-    # bounded: the proxy's limit (which the blueprint counts against) and a few hundred messages
+    limit = 256 * 1024
+    assert cfg.memory_limit == "256KiB"
+    # bounded: the proxy's limit (which the blueprint and the static rows count against), a few dozen
+    # data messages
     assert size <= limit + 64 * 1024, size
-    assert 20 <= temporal <= 400, temporal
-    # the newest part of a 60 s session that streamed several times the limit
-    assert t_hi >= st.t_end - 1.0 and t_lo >= st.t_start + 20.0, (t_lo, t_hi, st.t_start, st.t_end)
+    assert 5 <= temporal <= 150, temporal
+    # the newest part of a 60 s session that streamed many times the limit
+    assert t_hi >= st.t_end - 1.0 and t_lo >= st.t_start + 40.0, (t_lo, t_hi, st.t_start, st.t_end)
     # what any viewer needs to show it: the layout and the series styles
     assert blueprint >= 1
     assert {"/errors/ekf", "/world"} <= static, static
