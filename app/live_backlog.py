@@ -142,7 +142,12 @@ class ShedPolicy:
 
     up_s: tuple[float, ...] = (1.5, 3.0, 5.0)  # 0 -> 1, 1 -> 2, 2 -> 3
     down_s: tuple[float, ...] = (0.5, 1.5, 3.0)  # 1 -> 0, 2 -> 1, 3 -> 2
-    stale_s: float = 5.0  # a viewer report older than this is no measurement
+    # a viewer report older than this, or than ``stale_frames`` of that viewer's own frame intervals if
+    # that is longer (up to ``max_stale_s``), is no measurement: a slow viewer reports only between its
+    # frames, seconds apart, and must not count as gone (nothing shed) while it is merely slow
+    stale_s: float = 5.0
+    stale_frames: float = 3.0
+    max_stale_s: float = 30.0
     # a viewer page requested this long ago that has not reported yet is still loading (its wasm
     # compiles for tens of seconds on a slow machine, ingesting nothing): it counts as that far behind,
     # up to this age (a request that never turns into a viewer stops counting then)
@@ -156,6 +161,9 @@ class ShedPolicy:
             raise ValueError("ShedPolicy: each down_s threshold must be below its up_s one")
         if not self.max_frame_s >= 0:
             raise ValueError("ShedPolicy.max_frame_s must be >= 0")
+        if not (self.stale_s > 0 and self.stale_frames >= 0 and self.max_stale_s >= self.stale_s):
+            raise ValueError("ShedPolicy: stale_s must be positive, stale_frames >= 0 and "
+                             "max_stale_s >= stale_s")
 
     @property
     def max_level(self) -> int:
@@ -219,7 +227,8 @@ class BacklogMeter:
     (:meth:`report`); :meth:`backlog_s` is the wall age of the newest data the *slowest* viewer has.
 
     Several viewers (pages) can be open at once, each reporting under its own id; the backlog is the
-    largest over the viewers that reported within ``policy.stale_s`` (a closed or hidden page stops
+    largest over the viewers that reported within ``policy.stale_s`` (or three of their own frame
+    intervals, if longer: :class:`ShedPolicy`; a closed or hidden page stops
     counting then). Why the slowest: a viewer that ingests less than is sent falls behind without bound
     however fast the others are, and shedding is what lets it catch up."""
 
@@ -281,11 +290,27 @@ class BacklogMeter:
         a viewer still loading counts as behind by the time since its page was requested."""
         now = self._clock()
         with self._lock:
-            views = [v[recording_id][0] for v in self._viewers.values()
-                     if recording_id in v and now - v[recording_id][1] <= self.policy.stale_s]
+            views = self._fresh_views(recording_id, now)
             loading = [now - w for w in self._loading if now - w <= self.policy.load_s]
         lags = [lag for lag in (self.latency_s(recording_id, t) for t in views) if lag is not None]
         return max(lags + loading) if lags or loading else None
+
+    def _frame_of(self, viewer: str) -> float:
+        """Median spacing of ``viewer``'s last reports [s] (0 without two); call with the lock held."""
+        walls = self._report_walls.get(viewer, [])
+        if len(walls) < 2:
+            return 0.0
+        return statistics.median(b - a for a, b in zip(walls, walls[1:], strict=False))
+
+    def _stale_after(self, viewer: str) -> float:
+        """How old ``viewer``'s report may be and still count [s]; call with the lock held."""
+        p = self.policy
+        return min(max(p.stale_s, p.stale_frames * self._frame_of(viewer)), p.max_stale_s)
+
+    def _fresh_views(self, recording_id: str, now: float) -> list[float]:
+        """The newest time of ``recording_id`` each viewer with a fresh report holds; lock held."""
+        return [v[recording_id][0] for vid, v in self._viewers.items()
+                if recording_id in v and now - v[recording_id][1] <= self._stale_after(vid)]
 
     def frame_s(self) -> float:
         """The slowest fresh viewer's frame interval [s]: the median spacing of its last reports (the
@@ -293,10 +318,8 @@ class BacklogMeter:
         are seconds apart); 0 without two reports."""
         now = self._clock()
         with self._lock:
-            spans = []
-            for walls in self._report_walls.values():
-                if len(walls) >= 2 and now - walls[-1] <= self.policy.stale_s:
-                    spans.append(statistics.median(b - a for a, b in zip(walls, walls[1:], strict=False)))
+            spans = [self._frame_of(vid) for vid, walls in self._report_walls.items()
+                     if len(walls) >= 2 and now - walls[-1] <= self._stale_after(vid)]
         return max(spans, default=0.0)
 
     def ingest_backlog_s(self, recording_id: str) -> float | None:
@@ -309,8 +332,7 @@ class BacklogMeter:
         batch interval, so a level with long batches does not look like a viewer that lags."""
         now = self._clock()
         with self._lock:
-            views = [v[recording_id][0] for v in self._viewers.values()
-                     if recording_id in v and now - v[recording_id][1] <= self.policy.stale_s]
+            views = self._fresh_views(recording_id, now)
             loading = [now - w for w in self._loading if now - w <= self.policy.load_s]
             sent = self._sent.get(recording_id)
             lags = []

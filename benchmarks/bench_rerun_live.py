@@ -1,7 +1,8 @@
 """Benchmark: does the Rerun web viewer keep up with ``wekf serve`` at x1 (issue 17)?
 
     nice -n 10 .venv/bin/python benchmarks/bench_rerun_live.py [--duration 600] [--late 60]
-        [--toggle-every 30] [--no-load] [--no-shed] [--memory-limit 16MiB] [--screenshot PATH]
+        [--toggle-every 30] [--no-load] [--no-shed] [--memory-limit 16MiB] [--late-context shared|new]
+        [--screenshot PATH]
 
 What it does:
 
@@ -11,7 +12,8 @@ What it does:
    :class:`app.serve.LiveServer` as ``wekf serve`` does (``rerun`` child on 127.0.0.1 with the
    default server memory limit and ``--newest-first``, the viewer page through
    :mod:`app.viewer_probe`, IMU plots decimated to ~20 Hz, runs ``ekf`` and ``wekf``), paused.
-3. One headless Debian Chromium opens the viewer page; once the wasm viewer reports the recording
+3. One headless Debian Chromium (a persistent profile, as a user's browser) opens the viewer page; once
+   the wasm viewer reports the recording
    (it takes tens of seconds to load here) the replay plays at x1 for ``--duration`` seconds.
 4. Latency, from the viewer's own state (what ``app.viewer_probe`` reads, here read by the benchmark
    itself every 0.5 s through ``page.evaluate``: ``window._handle.viewer_state()``): the newest time the
@@ -22,15 +24,23 @@ What it does:
 5. Every ``--toggle-every`` seconds WMINet of ``wekf`` is switched (engine API, as the panel does); the
    toggle is "visible" once the viewer holds the toggle's event time (messages are ingested in order,
    so it then has the event row).
-6. ``--late`` seconds into the replay a second page opens the viewer: time until it reports the
-   recording (wasm load), until it is current (latency <= 5 s, and <= 2 s), and how much history it got;
+6. ``--late`` seconds into the replay a second page opens the viewer (a second tab of the same profile,
+   sharing its HTTP cache and compiled wasm; ``--late-context new``: a fresh profile): when its wasm was
+   fetched, when the viewer started (``window._handle``), when it first holds the recording ("loaded"),
+   and when it is current (latency <= 5 s, and <= 2 s), each from opening and from loading; its latency
+   every few seconds after loading; how much history it got;
    at the same moment a gRPC client (``app.serve.snapshot_proxy``) saves what a viewer connecting then
    receives from the proxy (bytes, messages, the oldest time).
+
+Every page records its main-thread tasks longer than 50 ms (``PerformanceObserver``): under software
+WebGL one per frame the viewer draws, so their duration and spacing are its frame cost and interval,
+printed per phase (playing, while the late viewer loads, while it catches up, once it is current).
 
 Prints the latency distribution (p50 / p95 / max), censored samples (no report of the current recording),
 the toggles' visibility, the late viewer's numbers, the live sends (messages/s and arrow payload per
 entity, counted at ``RerunLogger._send``) and the engine's shedding levels. Exit 0 when p95 <= 5 s,
-every toggle visible within 15 s and the late viewer current within 10 s of its load; 1 otherwise; 2
+every toggle visible within 15 s and the late viewer current within 10 s of its load (the line
+"late viewer current (<= 5 s) within 10 s" also says whether within 10 s of opening); 1 otherwise; 2
 when nothing could be measured.
 """
 
@@ -416,8 +426,14 @@ def main() -> int:  # noqa: C901 - one measurement script, top to bottom
     if shed_hist:
         levels = [h[2] for h in shed_hist]
         measured = sum(h[1] is not None for h in shed_hist)
+        frames = [h[3] for h in shed_hist if len(h) > 3 and h[3] > 0]
+        backlogs = [h[1] for h in shed_hist if h[1] is not None]
         print(f"engine sends: {len(shed_hist)} ({measured} with a viewer report); shedding level 0/1/2/3: "
-              + "/".join(str(levels.count(k)) for k in range(4)))
+              + "/".join(str(levels.count(k)) for k in range(4))
+              + (f"; ingest backlog at the sends median {statistics.median(backlogs):.1f} s, p95 "
+                 f"{pct(backlogs, 0.95):.1f} s" if backlogs else "")
+              + (f"; frame interval from the viewers' report spacing median {statistics.median(frames):.1f} s"
+                 if frames else ""))
     ok = pct(lat, 0.95) <= TARGET_P95_S and n_ok == len(toggles) and late_ok
     print("targets (p95 <= 5 s, every toggle visible within 15 s, late viewer current within 10 s): "
           + ("met" if ok else "NOT met"))

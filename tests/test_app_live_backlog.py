@@ -137,9 +137,43 @@ def test_frame_interval_is_the_slowest_viewers_median_report_spacing():
     clk.now += 1.0
     m.report([], viewer="fast")
     assert m.frame_s() == pytest.approx(2.75)  # spacings 3, 2, 2.5, 9 of the slow page: median 2.75
-    clk.now += 4.0  # the slow page's last report is now 6 s old: stale
+    clk.now += 6.0  # the slow page's last report is 8 s old: fresh for 3 of its frames (8.25 s)
+    assert m.frame_s() == pytest.approx(2.75)
+    clk.now += 2.0  # 10 s old: stale
     m.report([], viewer="fast")
-    assert m.frame_s() == pytest.approx(2.5)  # only the fast page's 1 and 4 s
+    assert m.frame_s() == pytest.approx(4.5)  # only the fast page's 1 and 8 s
+
+
+def test_a_slow_viewers_report_stays_fresh_for_three_of_its_frames():
+    """A viewer that reports every 4 s (it reports only between its frames) still counts 8 s after its
+    last report (3 x 4 s = 12 s > stale_s), so a slow viewer is not taken for a closed one and flooded
+    at level 0; 13 s after, it no longer counts; the window is capped at max_stale_s."""
+    clk = _Clock()
+    m = BacklogMeter(ShedPolicy(stale_s=5.0, stale_frames=3.0, max_stale_s=30.0), clock=clk)
+    for k in range(10):
+        m.sent("r1", 10.0 + k)
+        clk.now += 1.0
+    for _ in range(3):  # holds up to t = 13 (lacks the send of t = 14, made at wall 104)
+        m.report([ViewerRecording("Recording:wekf:r1", 0.0, 13.0, 13.0)], viewer="slow")
+        clk.now += 4.0
+    clk.now -= 4.0  # the last report now; frame interval 4 s
+    assert m.frame_s() == pytest.approx(4.0)
+    clk.now += 8.0
+    assert m.ingest_backlog_s("r1") == pytest.approx(clk.now - 104.0)
+    assert m.frame_s() == pytest.approx(4.0)
+    clk.now += 5.0  # 13 s after the last report
+    assert m.ingest_backlog_s("r1") is None and m.frame_s() == 0.0
+    m2 = BacklogMeter(ShedPolicy(stale_s=5.0, stale_frames=3.0, max_stale_s=20.0), clock=clk)
+    m2.sent("r1", 10.0)
+    for _ in range(3):  # a viewer reporting every 10 s: fresh for 20 s (the cap), not 30
+        m2.report([ViewerRecording("Recording:wekf:r1", 0.0, 10.0, 10.0)], viewer="v")
+        clk.now += 10.0
+    clk.now += 9.0  # 19 s after the last report
+    assert m2.ingest_backlog_s("r1") == 0.0
+    clk.now += 2.0
+    assert m2.ingest_backlog_s("r1") is None
+    with pytest.raises(ValueError):
+        ShedPolicy(stale_s=5.0, max_stale_s=4.0)
 
 
 def test_backlog_is_the_slowest_fresh_viewers():
