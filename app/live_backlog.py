@@ -21,6 +21,7 @@ ellipses at all. The ``.rrd`` file sink is never shed (``wekf replay`` writes ev
 from __future__ import annotations
 
 import bisect
+import math
 import statistics
 import threading
 import time
@@ -153,6 +154,14 @@ class ShedPolicy:
     # up to this age (a request that never turns into a viewer stops counting then)
     load_s: float = 180.0
     max_frame_s: float = 10.0  # the frame interval used in the thresholds is capped here
+    # step down only after the backlog stayed below the step-down threshold this long at the level (or
+    # ``dwell_frames`` viewer frames, if longer): up at once, down slowly, so a viewer is not flooded
+    # again the moment it has drained (each flood costs it many frames to drain)
+    dwell_s: float = 5.0
+    dwell_frames: float = 3.0
+    # the level a viewer's first measurement starts from (after none: no viewer, or it was gone): it
+    # then steps down as it keeps up, instead of starting with everything and draining a flood
+    start_level: int = 2
 
     def __post_init__(self) -> None:
         if len(self.up_s) != len(self.down_s) or not self.up_s:
@@ -161,6 +170,8 @@ class ShedPolicy:
             raise ValueError("ShedPolicy: each down_s threshold must be below its up_s one")
         if not self.max_frame_s >= 0:
             raise ValueError("ShedPolicy.max_frame_s must be >= 0")
+        if not (self.dwell_s >= 0 and self.dwell_frames >= 0 and 0 <= self.start_level <= len(self.up_s)):
+            raise ValueError("ShedPolicy: dwell_s and dwell_frames must be >= 0, start_level a level")
         if not (self.stale_s > 0 and self.stale_frames >= 0 and self.max_stale_s >= self.stale_s):
             raise ValueError("ShedPolicy: stale_s must be positive, stale_frames >= 0 and "
                              "max_stale_s >= stale_s")
@@ -170,18 +181,33 @@ class ShedPolicy:
         return len(self.up_s)
 
 
-def shed_level(backlog_s: float | None, level: int, policy: ShedPolicy, frame_s: float = 0.0) -> int:
-    """The shedding level after a backlog measurement (``None``: no measurement -> 0, nothing shed),
-    for a viewer that draws a frame every ``frame_s`` seconds (the thresholds are beyond that).
+def _frame(frame_s: float, policy: ShedPolicy) -> float:
+    return min(max(frame_s, 0.0), policy.max_frame_s) if frame_s == frame_s else 0.0
 
-    Moves at most one level per measurement, so a single slow frame does not drop everything."""
+
+def below_down(backlog_s: float | None, level: int, policy: ShedPolicy, frame_s: float = 0.0) -> bool:
+    """Whether ``backlog_s`` is below ``level``'s step-down threshold (``False`` at level 0)."""
+    if backlog_s is None or backlog_s != backlog_s or level <= 0:
+        return False
+    return backlog_s < _frame(frame_s, policy) + policy.down_s[min(level, policy.max_level) - 1]
+
+
+def shed_level(backlog_s: float | None, level: int, policy: ShedPolicy, frame_s: float = 0.0,
+               low_for_s: float = math.inf) -> int:
+    """The shedding level after a backlog measurement (``None``: no measurement -> 0, nothing shed),
+    for a viewer that draws a frame every ``frame_s`` seconds (the thresholds are beyond that), whose
+    backlog has been below this level's step-down threshold for ``low_for_s`` seconds.
+
+    Moves at most one level per measurement, so a single slow frame does not drop everything; up at
+    once, down only after the dwell (``ShedPolicy.dwell_s``, or ``dwell_frames`` frames if longer)."""
     if backlog_s is None or backlog_s != backlog_s:  # None or NaN
         return 0
-    frame = min(max(frame_s, 0.0), policy.max_frame_s) if frame_s == frame_s else 0.0
+    frame = _frame(frame_s, policy)
     level = min(max(level, 0), policy.max_level)
     if level < policy.max_level and backlog_s > frame + policy.up_s[level]:
         return level + 1
-    if level > 0 and backlog_s < frame + policy.down_s[level - 1]:
+    dwell = max(policy.dwell_s, policy.dwell_frames * frame)
+    if below_down(backlog_s, level, policy, frame_s) and low_for_s >= dwell:
         return level - 1
     return level
 
@@ -363,6 +389,8 @@ class Shedder:
     ``history`` keeps ``(wall time, ingest backlog [s] or None, level, frame interval [s])`` of every
     re-plan (benchmarks read it).
     ``enabled=False`` measures only and stays at level 0 (a diagnostic: what the viewer does unshed).
+    A viewer's first measurement (after none) starts from ``ShedPolicy.start_level``; the time the
+    backlog has stayed below the current level's step-down threshold is kept for the dwell.
     """
 
     def __init__(self, meter: BacklogMeter, live_log_s: float, enabled: bool = True) -> None:
@@ -371,13 +399,27 @@ class Shedder:
         self.enabled = enabled
         self.plan = live_plan(0, live_log_s)
         self.history: list[tuple[float, float | None, int, float]] = []
+        self._measured = False  # the last re-plan had a measurement
+        self._low_since: float | None = None  # meter clock time the backlog went below the step-down
 
     def after_send(self, recording_id: str, t_sent: float) -> LivePlan:
         """The engine sent everything up to recording time ``t_sent``: the plan for the next sends."""
         self.meter.sent(recording_id, t_sent)
         backlog = self.meter.ingest_backlog_s(recording_id)
         frame = self.meter.frame_s()
-        level = shed_level(backlog, self.plan.level, self.meter.policy, frame) if self.enabled else 0
+        pol, now, level = self.meter.policy, self.meter._clock(), self.plan.level
+        if backlog is not None and not self._measured:  # a viewer (again): start cautious
+            level, self._low_since = max(level, pol.start_level), None
+        self._measured = backlog is not None
+        if below_down(backlog, level, pol, frame):
+            self._low_since = now if self._low_since is None else self._low_since
+        else:
+            self._low_since = None
+        low_for = 0.0 if self._low_since is None else now - self._low_since
+        new = shed_level(backlog, level, pol, frame, low_for) if self.enabled else 0
+        if new != level:
+            self._low_since = None
+        level = new
         if level != self.plan.level:
             self.plan = live_plan(level, self.live_log_s)
         if len(self.history) < 100_000:

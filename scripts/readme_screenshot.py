@@ -81,8 +81,8 @@ def main() -> int:
         browser.close()
         hist = list(engine.shedder.history) if engine.shedder is not None else []
         levels = [h[2] for h in hist]
-        print(f"engine sends: {len(hist)}; shedding level 0/1/2: "
-              + "/".join(str(levels.count(k)) for k in range(3)) + "; the last 20: "
+        print(f"engine sends: {len(hist)}; shedding level 0/1/2/3: "
+              + "/".join(str(levels.count(k)) for k in range(4)) + "; the last 20: "
               + "".join(str(v) for v in levels[-20:]))
     return 0
 

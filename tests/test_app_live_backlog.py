@@ -87,6 +87,39 @@ class _Clock:
         return self.now
 
 
+def test_shedder_starts_cautious_and_steps_down_after_the_dwell():
+    """A viewer's first measurement starts at start_level (2); while it keeps up (no backlog) the level
+    steps down one per dwell (max(5 s, 3 frames) = 6 s at 2 s frames), not one per send; a backlog
+    above the step-up threshold goes up at the next send; a viewer gone (no report) is level 0 and
+    a viewer back starts at 2 again."""
+    clk = _Clock()
+    m = BacklogMeter(clock=clk)
+    sh = Shedder(m, live_log_s=1.0)
+    levels = []
+    for k in range(20):  # one send a second; the viewer reports every 2 s and holds everything
+        clk.now += 1.0
+        if k % 2 == 0:
+            m.report([ViewerRecording("Recording:wekf:g0", 0.0, float(k), None)])
+        levels.append(sh.after_send("g0", float(k)).level)
+    # 2 from the first send; frame 2 s from k=2; low from k=0: down at k=6 (6 s low); at level 1 low
+    # from k=7 (the send after the change): down at k=13
+    assert levels[:6] == [2] * 6 and levels[6:13] == [1] * 7 and levels[13:] == [0] * 7, levels
+    for k in range(20, 25):  # it stops ingesting: lacks the sends from k=20 on
+        clk.now += 1.0
+        m.report([ViewerRecording("Recording:wekf:g0", 0.0, 19.0, None)])
+        levels.append(sh.after_send("g0", float(k)).level)
+    # backlog 0, 1, 2, 3, 4 s after the sends; the frame interval follows the reports (now every
+    # second): the median of the spacings 2, 2, 2, 2, 1, 1, 1, 1 is 1.5 at k=24, and 4 > 1.5 + 1.5
+    assert levels[20:] == [0, 0, 0, 0, 1], levels[20:]
+    clk.now += 40.0  # the viewer is gone: its report goes stale, nothing is measured -> level 0
+    assert sh.after_send("g0", 25.0).level == 0
+    m.report([ViewerRecording("Recording:wekf:g0", 0.0, 25.0, None)], viewer="back")
+    assert sh.after_send("g0", 26.0).level == 2  # a viewer again: from start_level
+    assert shed_level(0.1, 2, ShedPolicy(), frame_s=2.0, low_for_s=5.9) == 2  # the dwell: 3 x 2 s
+    assert shed_level(0.1, 2, ShedPolicy(), frame_s=2.0, low_for_s=6.0) == 1
+    assert shed_level(0.1, 2, ShedPolicy(), frame_s=1.0, low_for_s=5.0) == 1  # at least dwell_s = 5 s
+
+
 def test_backlog_meter_is_the_age_of_the_first_send_the_viewer_lacks():
     clk = _Clock()
     m = BacklogMeter(ShedPolicy(stale_s=5.0), clock=clk)
@@ -222,7 +255,8 @@ def test_a_loading_viewer_counts_as_behind_until_it_reports():
     assert m.frame_s() == pytest.approx(1.0)  # the median of its report spacings 7, 1, 1
     assert m.ingest_backlog_s("r1") == pytest.approx(9.0)  # the loading page, requested 9 s ago
     sh = Shedder(m, live_log_s=1.0)  # default thresholds 1 + (1.5, 3, 5) s: 9 s is above all three
-    assert [sh.after_send("r1", 19.0).level for _ in range(4)] == [1, 2, 3, 3]
+    # a first measurement starts at level 2 (start_level), and 9 s is above level 2's 1 + 5 s
+    assert [sh.after_send("r1", 19.0).level for _ in range(4)] == [3, 3, 3, 3]
     m.report([ViewerRecording("Recording:wekf:r1", 0.0, 19.0, 19.0)], viewer="late")  # it has loaded
     assert m.backlog_s("r1") == 0.0
     m.page_requested()  # a request that never becomes a viewer
@@ -233,7 +267,7 @@ def test_a_loading_viewer_counts_as_behind_until_it_reports():
 
 def test_shedder_escalates_while_the_viewer_falls_behind_and_recovers():
     clk = _Clock()
-    m = BacklogMeter(clock=clk)
+    m = BacklogMeter(ShedPolicy(start_level=0, dwell_s=0.0, dwell_frames=0.0), clock=clk)
     sh = Shedder(m, live_log_s=1.0)
     levels = []
     for k in range(16):
