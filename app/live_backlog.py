@@ -390,8 +390,13 @@ class Shedder:
     re-plan (benchmarks read it).
     ``enabled=False`` measures only and stays at level 0 (a diagnostic: what the viewer does unshed).
     A viewer's first measurement (after none) starts from ``ShedPolicy.start_level``; the time the
-    backlog has stayed below the current level's step-down threshold is kept for the dwell.
+    backlog has stayed below the current level's step-down threshold is kept for the dwell, which
+    doubles for a level the viewer could not take (left upwards within ``FAILED_WITHIN`` dwells of
+    the step down to it), up to ``MAX_BACKOFF`` times.
     """
+
+    FAILED_WITHIN = 4.0  # a step up within this many dwells of the step down to the level: it failed
+    MAX_BACKOFF = 8.0
 
     def __init__(self, meter: BacklogMeter, live_log_s: float, enabled: bool = True) -> None:
         self.meter = meter
@@ -401,6 +406,10 @@ class Shedder:
         self.history: list[tuple[float, float | None, int, float]] = []
         self._measured = False  # the last re-plan had a measurement
         self._low_since: float | None = None  # meter clock time the backlog went below the step-down
+        # backoff: a step down to a level that had to be left upwards soon after (the viewer could not
+        # take it) doubles the dwell before the next step down to it (up to MAX_BACKOFF times)
+        self._backoff: dict[int, float] = {}  # level -> dwell multiplier
+        self._last_down: tuple[int, float] | None = None  # (level stepped down to, meter clock time)
 
     def after_send(self, recording_id: str, t_sent: float) -> LivePlan:
         """The engine sent everything up to recording time ``t_sent``: the plan for the next sends."""
@@ -416,9 +425,16 @@ class Shedder:
         else:
             self._low_since = None
         low_for = 0.0 if self._low_since is None else now - self._low_since
+        low_for /= self._backoff.get(level - 1, 1.0)  # the dwell of a step down to level - 1, backed off
         new = shed_level(backlog, level, pol, frame, low_for) if self.enabled else 0
         if new != level:
             self._low_since = None
+            dwell = max(pol.dwell_s, pol.dwell_frames * min(frame, pol.max_frame_s))
+            if new < level:
+                self._last_down = (new, now)
+            elif self._last_down is not None and self._last_down[0] == level \
+                    and now - self._last_down[1] < self.FAILED_WITHIN * max(dwell, 1.0):
+                self._backoff[level] = min(self.MAX_BACKOFF, 2.0 * self._backoff.get(level, 1.0))
         level = new
         if level != self.plan.level:
             self.plan = live_plan(level, self.live_log_s)

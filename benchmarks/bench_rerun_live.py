@@ -194,6 +194,10 @@ def main() -> int:  # noqa: C901 - one measurement script, top to bottom
                          "persistent profile: HTTP cache and compiled wasm shared with the first tab) or a "
                          "fresh off-the-record profile in a second browser (new)")
     ap.add_argument("--screenshot", type=Path, default=None, help="save the viewer page (PNG) at the end")
+    ap.add_argument("--settle", type=float, default=0.0,
+                    help="diagnostic: seconds to wait, paused, after the viewer loaded, before playing")
+    ap.add_argument("--dump", type=Path, default=None,
+                    help="write the samples (latency, late viewer, engine sends) to this JSON file")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     if not Path(CHROMIUM).exists():
@@ -260,9 +264,12 @@ def main() -> int:  # noqa: C901 - one measurement script, top to bottom
                 viewer.wait_for_timeout(500)
             print(f"viewer loaded {time.time() - t_open:.1f} s after opening it; playing x1 for "
                   f"{args.duration:.0f} s")
+            if args.settle > 0:
+                viewer.wait_for_timeout(1000 * args.settle)
             engine.play()
             t_play = time.time()
             lat: list[float] = []  # main viewer's latency samples [s]
+            lat_t: list[float] = []  # ... taken this long after play [s]
             censored = 0
             eval_s: list[float] = []  # how long one state read waited for the page's main thread [s]
             cursor_lag: list[float] = []  # newest time held minus the viewer's cursor [s of recording]
@@ -290,6 +297,7 @@ def main() -> int:  # noqa: C901 - one measurement script, top to bottom
                         censored += 1
                     else:
                         lat.append(v)
+                        lat_t.append(now - t_play)
                     if held[2] is not None:
                         cursor_lag.append(held[1] - held[2])
                     for i, (tw, te, vis) in enumerate(toggles):
@@ -368,6 +376,15 @@ def main() -> int:  # noqa: C901 - one measurement script, top to bottom
         if load is not None:
             load.kill()
             load.wait()
+    if args.dump is not None:
+        import json
+
+        t0 = shed_hist[0][0] - 1e-9 if shed_hist else 0.0
+        args.dump.write_text(json.dumps({
+            "latency": list(zip(lat_t, lat, strict=True)), "late": late_lat,
+            "late_steps": {k: v - late["open"] for k, v in late.items() if k != "open" and "open" in late
+                           and isinstance(v, float) and v > 1e9},
+            "sends": [(h[0] - t0, h[1], h[2], h[3] if len(h) > 3 else None) for h in shed_hist]}))
     if not lat:
         print("no latency sample: nothing measured")
         return 2

@@ -120,6 +120,28 @@ def test_shedder_starts_cautious_and_steps_down_after_the_dwell():
     assert shed_level(0.1, 2, ShedPolicy(), frame_s=1.0, low_for_s=5.0) == 1  # at least dwell_s = 5 s
 
 
+def test_a_level_the_viewer_cannot_take_is_retried_ever_later():
+    """A viewer that keeps up at level 1 but ingests nothing at level 0: each try of level 0 fails within
+    a few sends, and the dwell before the next try doubles (5, 10, 20, 40 s; capped at 8x), so it spends
+    ever less of the session flooded."""
+    from itertools import groupby
+
+    clk = _Clock()
+    m = BacklogMeter(ShedPolicy(dwell_s=5.0, dwell_frames=0.0, start_level=1), clock=clk)
+    sh = Shedder(m, live_log_s=1.0)
+    levels, held = [], 0.0
+    for k in range(150):
+        clk.now += 1.0
+        if sh.plan.level >= 1:
+            held = k - 0.5  # has (part of) the newest send
+        m.report([ViewerRecording("Recording:wekf:g0", 0.0, held, None)])
+        levels.append(sh.after_send("g0", float(k)).level)
+    runs = [(lv, len(list(g))) for lv, g in groupby(levels)]
+    assert [n for lv, n in runs if lv == 1][:5] == [5, 11, 21, 41, 41], runs  # dwell 5 s, x2, x4, x8, x8
+    assert all(n == 4 for lv, n in runs if lv == 0)  # each try: up once the backlog passes 1 + 1.5 s
+    assert sh._backoff == {0: Shedder.MAX_BACKOFF}
+
+
 def test_backlog_meter_is_the_age_of_the_first_send_the_viewer_lacks():
     clk = _Clock()
     m = BacklogMeter(ShedPolicy(stale_s=5.0), clock=clk)
