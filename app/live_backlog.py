@@ -9,13 +9,16 @@ newest data the viewer has ingested. Without a report (no viewer open, or its ta
 measurement, and nothing is shed.
 
 Why shedding, and what: the viewer ingests messages only a few milliseconds per frame it draws, and a
-software-rendered viewer draws about one frame a second (docs/results/design-timings.md), so its
+software-rendered viewer draws a frame every one to several seconds (docs/rerun-layout.md), so its
 backlog grows without bound once the engine sends more messages than it ingests. A viewer that is
 still loading (page requested, no report yet) ingests nothing while its wasm compiles, and what is sent
 meanwhile waits for it: it counts as behind (:meth:`BacklogMeter.page_requested`). :func:`shed_level`
-decides (with hysteresis) how much to shed from the measured backlog; :func:`live_plan` turns the level
-into sends: fewer, larger batches first, then coarser IMU plots, then no IMU plots and no covariance
-ellipses at all. The ``.rrd`` file sink is never shed (``wekf replay`` writes every row).
+decides (with hysteresis, relative to the viewer's measured frame interval) how much to shed from the
+viewer's ingest backlog; :class:`Shedder` adds a dwell before stepping down, with a backoff for levels
+the viewer could not take; :func:`live_plan` turns the level into sends: longer batches with coarser
+IMU plots, then fewer entities per send (no IMU plots, no covariance ellipses, NIS and WMINet fixes held
+for longer), then longer batches again. The ``.rrd`` file sink is never shed (``wekf replay`` writes
+every row).
 """
 
 from __future__ import annotations
