@@ -198,6 +198,58 @@ def rigid_fit_2d(Q: np.ndarray, Pf: np.ndarray, sigma: float) -> PathFit | None:
     return PathFit(delta, qm, pm, sigma**2 / len(Q), sigma**2 / spread2)
 
 
+def aligned_covariance(P_prev: np.ndarray, R3: np.ndarray, fit: PathFit, p_n: np.ndarray, v_n: np.ndarray,
+                       var_z: float, scale: float = 1.0) -> np.ndarray:
+    """The error covariance (15, 15) of the state aligned by ``fit`` (``p_n``, ``v_n``: the aligned
+    position and velocity; ``R3``: the rotation by the fit's ``delta`` about the vertical; ``P_prev``:
+    the covariance before; ``var_z``: the height's variance, from the latest fix).
+
+    The alignment maps the state by ``p = R(delta) (p_dr - q_mean) + p_mean``, ``v = R(delta) v_dr``,
+    ``C_nb = R(delta) C_nb_dr``, and the fit's errors ``e = (d p_mean, d delta)`` (estimate minus truth)
+    are white with ``diag(var_mean, var_mean, var_delta)`` (:func:`rigid_fit_2d`; ``p_mean`` and
+    ``delta`` are uncorrelated because the centred lever arms sum to zero), independent of the filter's
+    errors before (those came from wheel speed + NHC, not GNSS). To first order, with ``J = [[0, -1], [1,
+    0]]`` (``d R(delta) r / d delta = J R(delta) r``) and the errors of ``filters.state``:
+
+    - ``dp_h = d p_mean + J (p_h - p_mean) d delta`` (the lever from the fit's centroid to the current
+      point: :meth:`PathFit.map`), ``dp_z`` from the fix (``var_z``, uncorrelated);
+    - ``dv_h = R dv_dr,h + J v_h d delta``: the velocity turns with the heading;
+    - ``psi_z = d delta``; the tilt and the biases keep their errors (tilt rotated by ``R``).
+
+    The heading before was arbitrary: the parts of the other errors that were linear in the old heading
+    error (e.g. the cross-track velocity) are exactly what the rotation removes, so the other states keep
+    their covariance *given* the old heading (the Schur complement of its variance) rotated by ``R``;
+    the old position is replaced. Then ``P = Rb P_cond Rb^T + G S G^T`` with ``G`` the columns above.
+    ``scale`` (>= 1) multiplies ``S``: a fit whose residual chi-square per degree of freedom exceeds 1
+    (fix errors wider or more correlated than their sigma, a path not quite rigid) is that much less
+    certain (the Birge ratio); below 1 the fixes' own sigma stands (a small chi-square is chance).
+    """
+    if not scale >= 1.0:
+        raise ValueError(f"aligned_covariance: scale must be >= 1, got {scale!r}")
+    P = np.array(P_prev, dtype=float)
+    n = P.shape[0]
+    py = P[:, YAW].copy()
+    if P[YAW, YAW] > 0.0:
+        P -= np.outer(py, py) / P[YAW, YAW]  # given the old heading (its own row and column become 0)
+    P[POS, :] = 0.0
+    P[:, POS] = 0.0
+    Rb = np.eye(n)
+    for sl in (POS, V, PHI):
+        Rb[sl, sl] = R3
+    P = Rb @ P @ Rb.T
+    d = np.asarray(p_n, dtype=float)[:2] - fit.p_mean[:2]
+    v = np.asarray(v_n, dtype=float)[:2]
+    G = np.zeros((n, 3))
+    G[POS.start:POS.start + 2, 0:2] = np.eye(2)
+    G[POS.start:POS.start + 2, 2] = (-d[1], d[0])
+    G[V.start:V.start + 2, 2] = (-v[1], v[0])
+    G[YAW, 2] = 1.0
+    S = scale * np.diag([fit.var_mean, fit.var_mean, fit.var_delta])
+    P += G @ S @ G.T
+    P[POS.start + 2, POS.start + 2] = var_z
+    return 0.5 * (P + P.T)
+
+
 @dataclass(frozen=True)
 class AlignmentFit:
     """What a GNSS heading alignment computed (exposed for offline use; the filter does not read it):
@@ -416,6 +468,7 @@ class HeadingAligner:
             fit = rigid_fit_2d(Q[keep], Pf[keep], sig_h)
             if fit is None:
                 return None
+            used = keep  # the fixes of this fit
             qm, pm, delta = fit.q_mean, fit.p_mean, fit.delta
             spread2 = sig_h**2 / fit.var_delta
             R3 = quat_to_dcm(rotvec_to_quat(np.array([0.0, 0.0, delta])))
@@ -425,15 +478,17 @@ class HeadingAligner:
             if new_keep.sum() < cfg.align_min_fixes or np.array_equal(new_keep, keep):
                 break
             keep = new_keep
-        sigma = sig_h / math.sqrt(spread2)
+        n_keep = int(used.sum())
+        dof = 2 * n_keep - 3
+        fit_chi2 = float(np.sum(res[used] ** 2)) / sig_h**2
+        scale = max(1.0, fit_chi2 / dof)  # residuals wider than the fixes' sigma: the fit is less certain
+        sigma = math.sqrt(scale) * sig_h / math.sqrt(spread2)
         timeout = t - self.s.t_align_begin > cfg.align_timeout_s
         limit = cfg.align_timeout_max_sigma_rad if timeout else cfg.align_sigma
-        baseline = float(np.sum(np.linalg.norm(np.diff(Q[keep, :2], axis=0), axis=1)))
+        baseline = float(np.sum(np.linalg.norm(np.diff(Q[used, :2], axis=0), axis=1)))
         if sigma > limit or baseline < cfg.align_min_baseline_sigmas * sig_h:
             return None
-        n_keep = int(keep.sum())
-        fit_chi2 = float(np.sum(res[keep] ** 2)) / sig_h**2
-        if fit_chi2 > chi2.ppf(cfg.align_fit_prob, 2 * n_keep - 3):
+        if fit_chi2 > chi2.ppf(cfg.align_fit_prob, dof):
             del pairs[: len(pairs) // 2]
             self.path_break(alignment=False)  # not a rigid path: the reference's fit starts again too
             return None
@@ -441,29 +496,16 @@ class HeadingAligner:
         # the fit gives the horizontal translation; the height from the latest fix (the dead-reckoned
         # height drifts freely while aligning, so the mean over the fit would be off by that drift)
         T[2] = Pf[-1, 2] - (R3 @ Q[-1])[2]
-        speed = float(np.linalg.norm(x.v_n[:2]))
         x_new = NominalState(R3 @ x.p_n + T, R3 @ x.v_n, dcm_to_quat(R3 @ dcm1(x.q_nb)), x.b_a, x.b_g)
-        Rb = np.eye(ekf.P.shape[0])
-        for sl in (POS, V, PHI):
-            Rb[sl, sl] = R3
-        P = Rb @ ekf.P @ Rb.T
-        P[POS, :] = 0.0
-        P[:, POS] = 0.0
-        P[YAW, :] = 0.0
-        P[:, YAW] = 0.0
-        std = pairs[-1][2]
-        P[POS, POS] = np.diag(std**2)
-        P[YAW, YAW] = sigma**2
-        P[V.start:V.start + 2, V.start:V.start + 2] += np.eye(2) * (sigma * speed) ** 2
-        ekf.reset(0.5 * (P + P.T), "GNSS heading alignment", t, x=x_new)
+        P = aligned_covariance(ekf.P, R3, fit, x_new.p_n, x_new.v_n, float(pairs[-1][2][2]) ** 2, scale)
+        ekf.reset(P, "GNSS heading alignment", t, x=x_new)
         t_aligned = self.s.t_aligned
         first = self.s.first or AlignmentFit(t, delta, sigma, T.copy(), n_keep)
         self.s = replace(HeadingSnapshot(), t_aligned=t if t_aligned is None else t_aligned,
                          rejected=self.s.rejected, first=first)
-        dof = 2 * n_keep - 3
-        used = f"{n_keep} of {len(Q)} fixes, {baseline:.0f} m driven, chi2/dof {fit_chi2 / dof:.2f}"
+        used_txt = f"{n_keep} of {len(Q)} fixes, {baseline:.0f} m driven, chi2/dof {fit_chi2 / dof:.2f}"
         return Event(t, f"heading aligned from GNSS: rotated {math.degrees(delta):.1f} deg, "
-                        f"sigma {math.degrees(sigma):.1f} deg ({used})", tag=TAG_ALIGNED)
+                        f"sigma {math.degrees(sigma):.1f} deg ({used_txt})", tag=TAG_ALIGNED)
 
     # --- lost detection and re-alignment ------------------------------------------------------------
     def note_rejected(self, t: float, z: np.ndarray, innovation: np.ndarray, sigma: float) -> None:
