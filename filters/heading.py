@@ -408,15 +408,17 @@ class HeadingAligner:
         try to align."""
         s = self.s
         p_fix = np.asarray(p_fix, dtype=float)
+        x = ekf.x
+        q, _ = point_position(x, self.geom, self.geom.antenna_v)
+        q = q + x.v_n * (t - ekf.t)
         t_prev = s.t_last_fix
+        if t_prev is None and s.t_aligned is None:
+            t_prev = self._rest_fixes(q, t, std, imu_t, imu_w, recording)
         s.t_last_fix = t
         mv = "other" if t_prev is None else self.motion(imu_t, imu_w, recording, t_prev, t)
         self._follow_gnss(p_fix, std, mv == "still")
         if mv == "other":
             return None
-        x = ekf.x
-        q, _ = point_position(x, self.geom, self.geom.antenna_v)
-        q = q + x.v_n * (t - ekf.t)
         ref = s.ref_pairs
         ref.append((q, p_fix, std))
         s.ref_moving += mv == "forward"
@@ -431,6 +433,31 @@ class HeadingAligner:
         if len(pairs) > self.cfg.align_max_fixes:
             del pairs[0]
         return self._try_align(ekf, t)
+
+    def _rest_fixes(self, q: np.ndarray, t: float, std: np.ndarray, imu_t: np.ndarray, imu_w: np.ndarray,
+                    recording: Recording) -> float | None:
+        """At the first fix of the first alignment: the fixes taken before it since the first IMU sample
+        (the rest window, before the filter started), when every wheel stood still over that whole span,
+        enter the standstill mean and the reference's path fit (paired with the antenna estimate ``q``:
+        standing, the dead-reckoned point does not move). Fixes are causal information the filter had
+        not used; without them the standstill mean starts from one fix at the filter start. They are
+        taken with the first fix's sigma ``std`` (the per-fix choice is the Tracker's), fixes inside a
+        configured GNSS outage are left out. Returns the last such fix's time (None: none, or not still)."""
+        g = recording.gnss
+        if g is None or len(g) == 0 or imu_t.size == 0:
+            return None
+        tg = np.asarray(g.t, dtype=float)
+        t_imu0 = float(imu_t[0])
+        idx = [i for i in np.flatnonzero((tg > t_imu0) & (tg < t))
+               if not any(a <= tg[i] < b for a, b in self.cfg.gnss_outages)]
+        if not idx or self.motion(imu_t, imu_w, recording, t_imu0, t) != "still":
+            return None
+        for i in idx:
+            p = np.asarray(g.p_n[i], dtype=float)
+            self._follow_gnss(p, std, True)
+            self.s.ref_pairs.append((q, p, std))
+        del self.s.ref_pairs[:-self.cfg.align_max_fixes]
+        return float(tg[idx[-1]])
 
     def path_break(self, alignment: bool = True) -> None:
         """The dead-reckoned path is no longer rigid with the part before: the reference's path fit (and,

@@ -207,3 +207,20 @@ def test_path_fit_maps_the_dead_reckoned_path_and_its_variance_falls_with_the_fi
     for e, cl in zip(errs, claimed, strict=True):
         assert 0.7 < e / cl < 1.3  # honest sigma
     assert rigid_fit_2d(np.zeros((3, 3)), np.ones((3, 3)), sig) is None  # no spread: no rotation
+
+
+def test_fixes_of_the_rest_window_enter_the_standstill_mean() -> None:
+    """The fixes taken while the filter levels itself (the rest window, before it starts) are causal
+    information: standing, the first estimate is already the mean of those and the first fix it sees
+    (variance sigma^2 / n, n >= 5 at 5 Hz over the 1 s window), not the first fix alone."""
+    rec = _drive(SHORT_STOP_S, 0)
+    trk = Tracker(rec, TrackerConfig(imu_id="RL", wheel_speed=True, nhc=True, wminet=False))
+    g = rec.gnss
+    assert g is not None
+    trk.advance_to(trk.t_estimates + 0.3)
+    h = trk.history
+    t_imu0 = float(rec.imus["RL"].t[0])
+    n = int(np.sum((g.t > t_imu0) & (g.t <= h.t[0])))
+    ant = wid_car().gnss_antenna_v
+    assert n >= 5 and h.aligning[0]
+    assert h.P_pp[0][0, 0] == pytest.approx(GNSS.sigma_h**2 / n + 0.5 * (ant[0] ** 2 + ant[1] ** 2))
