@@ -179,9 +179,19 @@ class PathFit:
         c, s = math.cos(self.delta), math.sin(self.delta)
         d = np.asarray(q, dtype=float)[:2] - self.q_mean[:2]
         r = np.array([c * d[0] - s * d[1], s * d[0] + c * d[1]])
-        p = np.array([self.p_mean[0] + r[0], self.p_mean[1] + r[1], float(q[2])])
-        perp = np.array([-r[1], r[0]])  # d p / d delta
-        return p, np.eye(2) * self.var_mean + self.var_delta * np.outer(perp, perp)
+        # the exact moments of R(e) r for a Gaussian heading error e of variance v (not the linearization,
+        # which fails while the course is barely known): mean exp(-v/2) r; across r |r|^2 (1 - exp(-2v))
+        # / 2 (-> v |r|^2 for small v), along r |r|^2 ((1 + exp(-2v)) / 2 - exp(-v)) (-> v^2 |r|^2 / 2);
+        # for v -> inf the ring of an unknown heading, |r|^2 / 2 each way
+        v = self.var_delta
+        k1, k2 = math.exp(-0.5 * v), math.exp(-2.0 * v)
+        rr = float(r @ r)
+        u = r / math.sqrt(rr) if rr > 0.0 else np.array([1.0, 0.0])
+        perp = np.array([-u[1], u[0]])
+        cov = (np.eye(2) * self.var_mean + rr * 0.5 * (1.0 - k2) * np.outer(perp, perp)
+               + rr * (0.5 * (1.0 + k2) - k1 * k1) * np.outer(u, u))
+        p = np.array([self.p_mean[0] + k1 * r[0], self.p_mean[1] + k1 * r[1], float(q[2])])
+        return p, cov
 
 
 def rigid_fit_2d(Q: np.ndarray, Pf: np.ndarray, sigma: float) -> PathFit | None:
@@ -281,6 +291,8 @@ class HeadingSnapshot:
     p_gnss: np.ndarray | None = None
     var_gnss: np.ndarray | None = None
     n_still: int = 0
+    # the last standstill: mean of its fixes, their variance per axis, the dead-reckoned antenna point then
+    still: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
     sum_still: np.ndarray | None = None
     varsum_still: np.ndarray | None = None
     # (antenna estimate, fix, sigma) of the fixes taken while driving forward or standing since the last
@@ -353,7 +365,7 @@ class HeadingAligner:
             return "forward"
         return "still" if np.all(np.abs(u) < v_min) else "other"
 
-    def _follow_gnss(self, p_fix: np.ndarray, std: np.ndarray, still: bool) -> None:
+    def _follow_gnss(self, p_fix: np.ndarray, std: np.ndarray, still: bool, q: np.ndarray) -> None:
         s = self.s
         var = np.asarray(std, dtype=float) ** 2
         if still:
@@ -364,6 +376,7 @@ class HeadingAligner:
             s.sum_still = s.sum_still + p_fix
             s.varsum_still = s.varsum_still + var
             s.p_gnss, s.var_gnss = s.sum_still / s.n_still, s.varsum_still / s.n_still**2
+            s.still = (s.p_gnss, s.var_gnss, np.array(q, dtype=float))
         else:
             s.n_still = 0
             s.p_gnss, s.var_gnss = np.array(p_fix, dtype=float), var
@@ -375,8 +388,12 @@ class HeadingAligner:
 
         From GNSS alone: the antenna estimate (:meth:`_follow_gnss`: the latest fix, or the mean of a
         standstill's fixes) minus the antenna's height; its horizontal offset, in an unknown direction,
-        adds |offset|^2 / 2 per horizontal axis. With the state ``x`` (``dt`` = time - state time) and a
-        path fit (:class:`PathFit` of every fix so far taken while driving forward or standing, kept by
+        adds |offset|^2 / 2 per horizontal axis. With the state ``x`` (``dt`` = time - state time), once
+        the vehicle has left a standstill: the standstill's mean, where the vehicle origin now is the
+        dead-reckoned offset from the antenna then, ``d``, turned by the unknown heading (variance
+        ``|d|^2 / 2`` per axis added), when that is the smaller variance (the first metres of a start,
+        before the fit below knows the course: the latest fix alone would throw the standstill away).
+        With a path fit (:class:`PathFit` of every fix so far taken while driving forward or standing, kept by
         :meth:`collect`): the dead-reckoned reference point mapped by the fit, when that is the smaller
         horizontal variance. The
         dead-reckoned path is right up to a rotation about the vertical and a translation (wheel speed +
@@ -389,10 +406,21 @@ class HeadingAligner:
         p = s.p_gnss - np.array([0.0, 0.0, ant[2]])
         P = np.diag(s.var_gnss)
         P[:2, :2] += np.eye(2) * 0.5 * float(ant[0] ** 2 + ant[1] ** 2)
-        if x is None or s.fit is None:
+        if x is None:
             return p, P, False
         q, _ = point_position(x, self.geom, np.zeros(3))
-        pf, Pf = s.fit.map(q + x.v_n * dt)
+        q = q + x.v_n * dt
+        if s.n_still == 0 and s.still is not None:  # moved off a standstill: from there, direction unknown
+            m, var, q_ant = s.still
+            d = q[:2] - q_ant[:2]
+            var_h = var[:2] + 0.5 * float(d @ d)
+            if var_h.sum() < np.trace(P[:2, :2]):
+                P = P.copy()
+                P[:2, :2] = np.diag(var_h)
+                p = np.array([m[0], m[1], p[2]])
+        if s.fit is None:
+            return p, P, False
+        pf, Pf = s.fit.map(q)
         if np.trace(Pf) >= np.trace(P[:2, :2]):
             return p, P, False
         P_fit = P.copy()
@@ -416,7 +444,7 @@ class HeadingAligner:
             t_prev = self._rest_fixes(q, t, std, imu_t, imu_w, recording)
         s.t_last_fix = t
         mv = "other" if t_prev is None else self.motion(imu_t, imu_w, recording, t_prev, t)
-        self._follow_gnss(p_fix, std, mv == "still")
+        self._follow_gnss(p_fix, std, mv == "still", q)
         if mv == "other":
             return None
         ref = s.ref_pairs
@@ -454,7 +482,7 @@ class HeadingAligner:
             return None
         for i in idx:
             p = np.asarray(g.p_n[i], dtype=float)
-            self._follow_gnss(p, std, True)
+            self._follow_gnss(p, std, True, q)
             self.s.ref_pairs.append((q, p, std))
         del self.s.ref_pairs[:-self.cfg.align_max_fixes]
         return float(tg[idx[-1]])
@@ -467,6 +495,7 @@ class HeadingAligner:
         self.s.ref_pairs = []
         self.s.ref_moving = 0
         self.s.fit = None
+        self.s.still = None
 
     def _try_align(self, ekf: ESEKF, t: float) -> Event | None:
         """2D rigid fit (Kabsch) of the dead-reckoned antenna path to the fixes; align when it is

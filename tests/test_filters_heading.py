@@ -224,3 +224,23 @@ def test_fixes_of_the_rest_window_enter_the_standstill_mean() -> None:
     ant = wid_car().gnss_antenna_v
     assert n >= 5 and h.aligning[0]
     assert h.P_pp[0][0, 0] == pytest.approx(GNSS.sigma_h**2 / n + 0.5 * (ant[0] ** 2 + ant[1] ** 2))
+
+
+def test_starting_off_a_standstill_keeps_its_mean() -> None:
+    """The first fixes after the car starts (before the path fit knows the course) locate it from the
+    standstill's mean plus the dead-reckoned offset in an unknown direction, not from the latest fix
+    alone (sigma 1.5 m and the antenna's offset: what the reference was before): every aligning epoch
+    within 0.7 s of the start claims less than one fix's sigma, and the error there stays below it."""
+    errs = []
+    for seed in range(5):
+        rec = _drive(SHORT_STOP_S, seed)
+        trk = Tracker(rec, TrackerConfig(imu_id="RL", wheel_speed=True, nhc=True, wminet=False))
+        trk.advance_to(SHORT_STOP_S + 1.0)
+        h, tr = trk.history, rec.truth
+        assert tr is not None
+        m = (h.t >= SHORT_STOP_S - 0.5) & (h.t <= SHORT_STOP_S + 0.7) & h.aligning
+        assert m.sum() >= 4
+        assert np.all(np.sqrt(h.P_pp[m][:, 0, 0] + h.P_pp[m][:, 1, 1]) < math.sqrt(2.0) * GNSS.sigma_h)
+        errs += [np.hypot(h.p_n[k, 0] - np.interp(h.t[k], tr.t, tr.p_n[:, 0]),
+                          h.p_n[k, 1] - np.interp(h.t[k], tr.t, tr.p_n[:, 1])) for k in np.flatnonzero(m)]
+    assert math.sqrt(np.mean(np.square(errs))) < GNSS.sigma_h
