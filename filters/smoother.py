@@ -152,13 +152,22 @@ def smooth_store(store: SmootherStore, window: int = CHUNK) -> tuple[np.ndarray,
 
 
 def smooth_history(store: SmootherStore, filtered: History, geom: ImuGeometry) -> History:
-    """The smoothed :class:`~filters.history.History` (the filtered one's epochs and fields, from the
-    smoothed states and covariances through :func:`filters.history.record_epoch`). Epochs marked
-    ``aligning`` (heading unknown: positions from GNSS alone) are the filtered ones."""
+    """The smoothed :class:`~filters.history.History` of a store (:func:`smooth_store`, then
+    :func:`history_rows`)."""
     n = len(store)
     if n != len(filtered.t):
         raise ValueError(f"the smoother recorded {n} epochs, the history has {len(filtered.t)}")
-    x_s, P_s = smooth_store(store)
+    return history_rows(*smooth_store(store), filtered, geom)
+
+
+def history_rows(x_s: np.ndarray, P_s: np.ndarray, filtered: History, geom: ImuGeometry) -> History:
+    """The smoothed :class:`~filters.history.History` from smoothed rows ``x_s`` (N, 17) and covariances
+    ``P_s`` (N, 15, 15) (the filtered one's epochs and fields, through
+    :func:`filters.history.record_epoch`). Epochs marked ``aligning`` (heading unknown: positions from
+    GNSS alone) are the filtered ones."""
+    n = len(filtered.t)
+    if len(x_s) != n:
+        raise ValueError(f"{len(x_s)} smoothed rows for a history of {n} epochs")
     buf = HistoryBuffer(max(n, 1))
     for k in range(n):
         record_epoch(buf, float(filtered.t[k]), row_nominal(x_s[k]), P_s[k].astype(float),

@@ -41,8 +41,10 @@ from filters.config import TrackerConfig
 from filters.displacements import DisplacementFixes
 from filters.esekf import FilterDivergence
 from filters.heading import AlignmentFit
-from filters.history import History
-from filters.smoother import smooth_history
+from filters.history import HIST_FIELDS, Event, History
+from filters.smoother import history_rows, smooth_history
+from filters.smoother_splice import splice
+from filters.smoother_store import SmootherStore
 from recordings.conventions import wrap_angle
 from recordings.model import Recording
 
@@ -95,43 +97,114 @@ def hindsight_inputs(tracker: Any) -> HindsightInputs | None:
                            tuple(tracker.switch_changes), float(tracker.t), fit, pushed)
 
 
-def second_pass(inputs: HindsightInputs, tracker_cls: type) -> Any:
-    """Run the second pass (a ``tracker_cls``, i.e. :class:`~filters.tracker.Tracker`) to ``t_end``,
-    replaying the switch changes at their times."""
+def second_pass(inputs: HindsightInputs, tracker_cls: type, t_stop: float | None = None) -> Any:
+    """Run the second pass (a ``tracker_cls``, i.e. :class:`~filters.tracker.Tracker`) to ``t_end`` (or
+    ``t_stop`` when earlier), replaying the switch changes at their times."""
+    t_end = inputs.t_end if t_stop is None else min(inputs.t_end, t_stop)
     p = inputs.pushed
     if p is None:
         trk = tracker_cls(inputs.recording, inputs.config, inputs.displacements)
         for t, name, value in inputs.changes:
+            if t > t_end:
+                break
             trk.advance_to(t)
             trk.set_switch(name, value)
-        trk.advance_to(inputs.t_end)
+        trk.advance_to(t_end)
         return trk
     trk = tracker_cls(inputs.recording, inputs.config, inputs.displacements, imu_period_s=p.period)
     i = 0
+    n_end = int(np.searchsorted(p.t, t_end, side="right"))
     for t, name, value in (*inputs.changes, (math.inf, "", None)):
-        j = int(np.searchsorted(p.t, t, side="right"))
+        j = min(int(np.searchsorted(p.t, t, side="right")), n_end)
         if j > i:
             trk.push_imu(p.t[i:j], p.f[i:j], p.w[i:j])
             i = j
-        if name:
+        if name and t <= t_end:
             trk.set_switch(name, value)
     return trk
 
 
+@dataclass(frozen=True)
+class FirstPass:
+    """What the splice (:mod:`filters.smoother_splice`) needs of the first (causal) pass: its store and
+    filtered history (a frozen view of a live one: :meth:`SmootherStore.frozen`)."""
+
+    store: SmootherStore
+    history: History
+
+
+#: How far past the junction the second pass runs [s] before its epoch there is looked up (its
+#: history records the junction epoch when it reaches it; the margin covers a pushed replay's lag).
+JUNCTION_MARGIN_S = 1.0
+
+
+def junction_row(history: History) -> int | None:
+    """The first pass's first epoch after its first GNSS heading alignment (the splice's junction), or
+    None when the history never left (or never had) the aligning state."""
+    al = np.asarray(history.aligning, dtype=bool)
+    if not al.any():
+        return None
+    after = np.nonzero(~al[int(np.argmax(al)):])[0]
+    return None if after.size == 0 else int(np.argmax(al)) + int(after[0])
+
+
 def smooth_tracker(tracker: Any, through_alignment: bool = True) -> History:
     """A Tracker's smoothed history (:meth:`filters.tracker.Tracker.smoothed_history`): of the hindsight
-    second pass after a GNSS heading alignment (``through_alignment``), else, or when that pass diverged,
-    of the Tracker's own store (:func:`filters.smoother.smooth_history`)."""
+    second pass after a GNSS heading alignment (``through_alignment``; spliced onto the Tracker's own
+    store at the alignment, :func:`smooth_hindsight`; a fallback to the full second pass is added to the
+    Tracker's events), else, or when that pass diverged, of the Tracker's own store
+    (:func:`filters.smoother.smooth_history`)."""
     inputs = hindsight_inputs(tracker) if through_alignment else None
-    h = None if inputs is None else smooth_hindsight(inputs, type(tracker))
-    return smooth_history(tracker.smoother_store, tracker.history, tracker.geom) if h is None else h
+    res = None if inputs is None else smooth_hindsight(inputs, type(tracker),
+                                                       FirstPass(tracker.smoother_store, tracker.history))
+    if res is None:
+        return smooth_history(tracker.smoother_store, tracker.history, tracker.geom)
+    if res.event is not None:
+        tracker.events.append(res.event)
+    return res.history
 
 
-def smooth_hindsight(inputs: HindsightInputs, tracker_cls: type) -> History | None:
+@dataclass(frozen=True)
+class HindsightResult:
+    """A smoothed history through the alignment; ``spliced_at`` the junction time (None: the full second
+    pass ran), ``t_second`` how far the second pass ran, ``event`` a fallback's explanation."""
+
+    history: History
+    spliced_at: float | None
+    t_second: float
+    event: Event | None = None
+
+
+def smooth_hindsight(inputs: HindsightInputs, tracker_cls: type,
+                     first: FirstPass | None = None) -> HindsightResult | None:
     """The smoothed history of the second pass (module doc); None when it diverged (the caller falls
-    back to the first pass's own smoother)."""
+    back to the first pass's own smoother). With the first pass (``first``) the second pass runs only
+    to the first pass's first epoch after the alignment and is spliced onto the first pass's smoother
+    there (:func:`filters.smoother_splice.splice`); without it, or when the second pass has no epoch at
+    the junction's time, the full second pass."""
+    j_A = None if first is None else junction_row(first.history)
     try:
+        if first is not None and j_A is not None:
+            t_j = float(first.history.t[j_A])
+            trk = second_pass(inputs, tracker_cls, t_stop=t_j + JUNCTION_MARGIN_S)
+            hb = trk.history
+            j_B = int(np.searchsorted(hb.t, t_j))
+            same = len(trk.smoother_store) == len(hb.t) and len(first.store) == len(first.history.t)
+            if same and j_B < len(hb.t) and abs(float(hb.t[j_B]) - t_j) < 1e-9:
+                x_s, P_s = splice(first.store, j_A, trk.smoother_store, j_B)
+                filtered = concat_histories(hb, 0, j_B, first.history, j_A)
+                return HindsightResult(history_rows(x_s, P_s, filtered, trk.geom), t_j, float(trk.t))
+            why = f"the second pass has no epoch at the junction t = {t_j:.3f} s"
+        else:
+            why = "no epoch after the alignment in the first pass" if first is not None else ""
         trk = second_pass(inputs, tracker_cls)
     except FilterDivergence:
         return None
-    return smooth_history(trk.smoother_store, trk.history, trk.geom)
+    h = smooth_history(trk.smoother_store, trk.history, trk.geom)
+    ev = None if not why else Event(float(inputs.t_end), f"smoother: full second pass ({why})", "WARN")
+    return HindsightResult(h, None, float(trk.t), ev)
+
+
+def concat_histories(h1: History, a1: int, b1: int, h2: History, a2: int) -> History:
+    """Rows ``a1:b1`` of ``h1`` followed by rows ``a2:`` of ``h2``."""
+    return History(**{f: np.concatenate([getattr(h1, f)[a1:b1], getattr(h2, f)[a2:]]) for f in HIST_FIELDS})
