@@ -9,9 +9,9 @@ touches filter state or logs to Rerun, :mod:`app.engine`), reached through an en
    generation and time; for a run whose heading was aligned from GNSS, what the hindsight second
    pass needs (:func:`filters.smoother_align.hindsight_inputs`: the recording, the configuration with
    the heading given, the switch changes, the time; no filter state);
-2. smoothing (a background thread): run by run, the second pass from the start and its backward pass
-   (:func:`filters.smoother_align.smooth_hindsight`), else :func:`filters.smoother.smooth_history`
-   over the frozen store; the progress published after each run (the backward pass is compiled
+2. smoothing (a background thread): run by run, the second pass from the start to the alignment
+   spliced onto the frozen store (:func:`filters.smoother_align.smooth_hindsight`), else
+   :func:`filters.smoother.smooth_history` over the frozen store; the progress published after each run (the backward pass is compiled
    ``nogil``; the second pass and the history rows are Python and share the interpreter with the
    engine thread, which keeps stepping, more slowly meanwhile);
 3. publish (engine thread): if the engine's generation is still the job's, the smoothed tracks are
@@ -36,7 +36,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 from filters.smoother import smooth_history
-from filters.smoother_align import hindsight_inputs, smooth_hindsight
+from filters.smoother_align import FirstPass, hindsight_inputs, smooth_hindsight
 from filters.tracker import Tracker
 
 log = logging.getLogger(__name__)
@@ -199,8 +199,11 @@ class LiveSmoother:
             for i, (name, (store, hist, geom, hind)) in enumerate(job.inputs.items()):
                 if self.engine.status.generation != job.generation:
                     break  # dropped at publish: no point smoothing the rest
-                h = None if hind is None else smooth_hindsight(hind, Tracker)  # None: it diverged
-                job.smoothed[name] = smooth_history(store, hist, geom) if h is None else h
+                res = None if hind is None else smooth_hindsight(hind, Tracker, FirstPass(store, hist))
+                if res is not None and res.event is not None:
+                    log.info("%s: %s", name, res.event.text)
+                # None: no alignment to smooth through, or the second pass diverged
+                job.smoothed[name] = smooth_history(store, hist, geom) if res is None else res.history
                 epochs += len(job.smoothed[name].t)
                 self._set(runs_done=i + 1, epochs=epochs)
         except Exception as e:

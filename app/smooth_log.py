@@ -131,37 +131,11 @@ def log_smoothed(rr_stream: Any, recording: Recording, run: str, index: int, t: 
         send(err_path, et, rr.Scalars.columns(scalars=err))
 
 
-def smoothed_histories(trackers: dict[str, Any], workers: int | None = None) -> dict[str, Any]:
-    """Every run's :meth:`~filters.tracker.Tracker.smoothed_history`, by run name. The hindsight second
-    passes (:mod:`filters.smoother_align`) of runs without switch changes run side by side in forked
-    workers (:func:`app.engine_runs.filter_in_workers`, at most ``workers``, default the CPU count),
-    advanced in one call to the same end as ``smoothed_history`` does, so the results are the same;
-    the rest (and everything when forking is not available or a worker fails) in this process."""
-    import multiprocessing as mp
-    import os
-
-    from filters.smoother import smooth_history
-    from filters.smoother_align import hindsight_inputs
-    from filters.tracker import Tracker
-
-    from .engine_runs import filter_in_workers
-
-    n_par = min(workers or os.cpu_count() or 1, len(trackers))
-    done: dict[str, Any] = {}
-    if n_par > 1 and "fork" in mp.get_all_start_methods():
-        inputs = {n: hindsight_inputs(t) for n, t in trackers.items()}
-        par = {n: i for n, i in inputs.items() if i is not None and not i.changes and i.pushed is None}
-        ends = {i.t_end for i in par.values()}
-        if len(par) > 1 and len(ends) == 1:
-            try:
-                second = filter_in_workers({n: Tracker(i.recording, i.config, i.displacements)
-                                            for n, i in par.items()}, [ends.pop()], n_par)
-            except RuntimeError:  # a worker failed (e.g. a diverging second pass): the serial path below
-                second = {}
-            for n, trk in second.items():
-                trk.reattach(par[n].recording)
-                done[n] = smooth_history(trk.smoother_store, trk.history, trk.geom)
-    return {n: done[n] if n in done else trk.smoothed_history() for n, trk in trackers.items()}
+def smoothed_histories(trackers: dict[str, Any]) -> dict[str, Any]:
+    """Every run's :meth:`~filters.tracker.Tracker.smoothed_history`, by run name, one after the other
+    (a run aligned from GNSS runs its hindsight second pass only to the alignment and splices it onto its
+    own store, :mod:`filters.smoother_align`: too short to be worth a forked worker)."""
+    return {n: trk.smoothed_history() for n, trk in trackers.items()}
 
 
 def log_smoothed_runs(rr_stream: Any, recording: Recording, trackers: dict[str, Any],

@@ -42,9 +42,11 @@ from filters.displacements import DisplacementFixes
 from filters.esekf import FilterDivergence
 from filters.heading import AlignmentFit
 from filters.history import HIST_FIELDS, Event, History
-from filters.smoother import history_rows, smooth_history
+from filters.odometry import BIAS_KEY
+from filters.smoother import _error_row, history_rows, smooth_history
 from filters.smoother_splice import splice
 from filters.smoother_store import SmootherStore
+from filters.wheel_scale import SCALE_KEY
 from recordings.conventions import wrap_angle
 from recordings.model import Recording
 
@@ -97,29 +99,34 @@ def hindsight_inputs(tracker: Any) -> HindsightInputs | None:
                            tuple(tracker.switch_changes), float(tracker.t), fit, pushed)
 
 
-def second_pass(inputs: HindsightInputs, tracker_cls: type, t_stop: float | None = None) -> Any:
+def second_pass(inputs: HindsightInputs, tracker_cls: type, t_stop: float | None = None,
+                resume: tuple[Any, float] | None = None) -> Any:
     """Run the second pass (a ``tracker_cls``, i.e. :class:`~filters.tracker.Tracker`) to ``t_end`` (or
-    ``t_stop`` when earlier), replaying the switch changes at their times."""
+    ``t_stop`` when earlier), replaying the switch changes at their times; ``resume``: (a second pass
+    already run to a ``t_stop``, that time) to carry on from."""
     t_end = inputs.t_end if t_stop is None else min(inputs.t_end, t_stop)
+    t_from = -math.inf if resume is None else resume[1]
     p = inputs.pushed
     if p is None:
-        trk = tracker_cls(inputs.recording, inputs.config, inputs.displacements)
+        trk = resume[0] if resume else tracker_cls(inputs.recording, inputs.config, inputs.displacements)
         for t, name, value in inputs.changes:
             if t > t_end:
                 break
-            trk.advance_to(t)
-            trk.set_switch(name, value)
+            if t > t_from:
+                trk.advance_to(t)
+                trk.set_switch(name, value)
         trk.advance_to(t_end)
         return trk
-    trk = tracker_cls(inputs.recording, inputs.config, inputs.displacements, imu_period_s=p.period)
-    i = 0
+    trk = (tracker_cls(inputs.recording, inputs.config, inputs.displacements, imu_period_s=p.period)
+           if resume is None else resume[0])
+    i = int(np.searchsorted(p.t, t_from, side="right")) if resume is not None else 0
     n_end = int(np.searchsorted(p.t, t_end, side="right"))
     for t, name, value in (*inputs.changes, (math.inf, "", None)):
         j = min(int(np.searchsorted(p.t, t, side="right")), n_end)
         if j > i:
             trk.push_imu(p.t[i:j], p.f[i:j], p.w[i:j])
             i = j
-        if name and t <= t_end:
+        if name and t_from < t <= t_end:
             trk.set_switch(name, value)
     return trk
 
@@ -132,6 +139,16 @@ class FirstPass:
     store: SmootherStore
     history: History
 
+
+#: The largest :func:`splice_error` [smoothed sigmas] at which the splice stands in for the full second
+#: pass (a tenth of a sigma: well inside the smoothed NEES band's width; docs/filter.md).
+SPLICE_TOL = 0.1
+
+#: Augmented parameters (random constants: :meth:`filters.esekf.ESEKF.add_parameter`) that live across
+#: the junction: the splice needs the stored 15 core states to carry everything the passes know at the
+#: junction, and the two passes know a parameter differently (the first pass's knowledge is not stored),
+#: so a run that estimates one gets the full second pass (measured on WID trial 08: docs/filter.md).
+PARAMETER_KEYS = (SCALE_KEY, BIAS_KEY)
 
 #: How far past the junction the second pass runs [s] before its epoch there is looked up (its
 #: history records the junction epoch when it reaches it; the margin covers a pushed replay's lag).
@@ -175,29 +192,55 @@ class HindsightResult:
     event: Event | None = None
 
 
-def smooth_hindsight(inputs: HindsightInputs, tracker_cls: type,
-                     first: FirstPass | None = None) -> HindsightResult | None:
+def splice_error(x_fA: np.ndarray, P_fA: np.ndarray, x_fB: np.ndarray) -> float:
+    """The splice's expected deviation from the full second pass in smoothed sigmas
+    (:mod:`filters.smoother_splice`: the Jacobians after the junction differ by a relative ``dtheta``,
+    the two passes' attitude difference [rad], applied to a correction of ``d`` sigmas, the Mahalanobis
+    distance of the two filtered states at the junction): ``dtheta * d``."""
+    e = _error_row(np.asarray(x_fA, dtype=float), np.asarray(x_fB, dtype=float))
+    d = float(np.sqrt(max(e @ np.linalg.solve(np.asarray(P_fA, dtype=float), e), 0.0)))
+    return float(np.linalg.norm(e[6:9])) * d
+
+
+def smooth_hindsight(inputs: HindsightInputs, tracker_cls: type, first: FirstPass | None = None,
+                     tol: float | None = None) -> HindsightResult | None:
     """The smoothed history of the second pass (module doc); None when it diverged (the caller falls
     back to the first pass's own smoother). With the first pass (``first``) the second pass runs only
     to the first pass's first epoch after the alignment and is spliced onto the first pass's smoother
-    there (:func:`filters.smoother_splice.splice`); without it, or when the second pass has no epoch at
-    the junction's time, the full second pass."""
+    there (:func:`filters.smoother_splice.splice`) when :func:`splice_error` is within ``tol`` (default
+    :data:`SPLICE_TOL`) and no parameter is estimated (:data:`PARAMETER_KEYS`); else,
+    without ``first``, or when the second pass has no epoch at the junction's time, the full second
+    pass (and an event that says why)."""
+    tol = SPLICE_TOL if tol is None else tol
     j_A = None if first is None else junction_row(first.history)
+    why, resume = "", None
     try:
         if first is not None and j_A is not None:
             t_j = float(first.history.t[j_A])
-            trk = second_pass(inputs, tracker_cls, t_stop=t_j + JUNCTION_MARGIN_S)
+            t_stop = t_j + JUNCTION_MARGIN_S
+            trk = second_pass(inputs, tracker_cls, t_stop=t_stop)
+            resume = (trk, t_stop)
             hb = trk.history
             j_B = int(np.searchsorted(hb.t, t_j))
             same = len(trk.smoother_store) == len(hb.t) and len(first.store) == len(first.history.t)
-            if same and j_B < len(hb.t) and abs(float(hb.t[j_B]) - t_j) < 1e-9:
-                x_s, P_s = splice(first.store, j_A, trk.smoother_store, j_B)
-                filtered = concat_histories(hb, 0, j_B, first.history, j_A)
-                return HindsightResult(history_rows(x_s, P_s, filtered, trk.geom), t_j, float(trk.t))
-            why = f"the second pass has no epoch at the junction t = {t_j:.3f} s"
-        else:
-            why = "no epoch after the alignment in the first pass" if first is not None else ""
-        trk = second_pass(inputs, tracker_cls)
+            params = [c.key for c in (() if trk.ekf is None else trk.ekf.clones) if c.key in PARAMETER_KEYS]
+            if params:
+                why = (f"the filter estimates {', '.join(params)}: what the passes know of it crosses the "
+                       "junction outside the stored core states")
+            elif same and j_B < len(hb.t) and abs(float(hb.t[j_B]) - t_j) < 1e-9:
+                fA, fB = first.store.epochs(j_A, j_A + 1), trk.smoother_store.epochs(j_B, j_B + 1)
+                err = splice_error(fA.x_post[0], fA.P_post[0], fB.x_post[0])
+                if err <= tol:
+                    x_s, P_s = splice(first.store, j_A, trk.smoother_store, j_B)
+                    filtered = concat_histories(hb, 0, j_B, first.history, j_A)
+                    return HindsightResult(history_rows(x_s, P_s, filtered, trk.geom), t_j, float(trk.t))
+                why = (f"the passes differ at the junction t = {t_j:.2f} s: splice error ~{err:.2f} sigma > "
+                       f"{tol:g}")
+            else:
+                why = f"the second pass has no epoch at the junction t = {t_j:.3f} s"
+        elif first is not None:
+            why = "no epoch after the alignment in the first pass"
+        trk = second_pass(inputs, tracker_cls, resume=resume)
     except FilterDivergence:
         return None
     h = smooth_history(trk.smoother_store, trk.history, trk.geom)

@@ -60,24 +60,3 @@ def test_smoothed_entities_hold_the_api_values(smoothed_rrd, capsys):
     last = np.asarray(ell[-1][0])[:, :2]
     sig = np.sqrt(np.linalg.eigvalsh(hs.P_pp[-1, :2, :2])).max()
     assert np.isclose(np.linalg.norm(last - hs.p_n[-1, :2], axis=1).max(), 3.0 * sig, rtol=1e-3)
-
-
-@pytest.mark.slow
-def test_second_passes_in_workers_equal_the_api():
-    """Heading aligned from GNSS: the hindsight second passes that ``replay --smooth`` runs side by side
-    in forked workers give exactly :meth:`Tracker.smoothed_history`'s tracks."""
-    from test_filters_smoother import _sim
-
-    from app.smooth_log import smoothed_histories
-    from filters.tracker import Tracker
-
-    rec, cfg = _sim(4, 60.0, ("RL", "RR"), heading="gnss", wheel_speed=True, nhc=True, store_smoother=True)
-    trackers = {imu: Tracker(rec, dataclasses.replace(cfg, imu_id=imu)).run() for imu in ("RL", "RR")}
-    assert all(t.heading.s.first is not None for t in trackers.values())
-    got = smoothed_histories(trackers, workers=2)
-    for imu, trk in trackers.items():
-        ref = trk.smoothed_history()
-        assert len(ref.t) > len(trk.history.t)  # the second pass records every wheel epoch from the start
-        np.testing.assert_array_equal(got[imu].t, ref.t)
-        np.testing.assert_array_equal(got[imu].p_n, ref.p_n)
-        np.testing.assert_array_equal(got[imu].P_pp, ref.P_pp)

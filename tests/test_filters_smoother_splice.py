@@ -93,3 +93,95 @@ def test_splice_is_exact_on_a_linear_gaussian_model(seed):
     np.testing.assert_allclose(got_x, ref_x, rtol=0, atol=1e-9)
     np.testing.assert_allclose(got_P, ref_P, rtol=0, atol=1e-9)
     assert np.abs(got_x - xf_B).max() > 0.05  # and it is a smoother (moved the estimates)
+
+
+def _spliced_and_full(rec, cfg, tol=None):
+    from filters.smoother_align import SPLICE_TOL, FirstPass, hindsight_inputs, smooth_hindsight
+    from filters.tracker import Tracker
+
+    A = Tracker(rec, cfg).run()
+    inp = hindsight_inputs(A)
+    res = smooth_hindsight(inp, Tracker, FirstPass(A.smoother_store, A.history),
+                           tol=SPLICE_TOL if tol is None else tol)
+    return A, inp, res, smooth_hindsight(inp, Tracker)
+
+
+def _deviation_in_sigma(h, ref):
+    """Per epoch, the horizontal position difference over the full pass's smallest horizontal sigma."""
+    np.testing.assert_array_equal(h.t, ref.t)
+    dp = np.linalg.norm(h.p_n[:, :2] - ref.p_n[:, :2], axis=1)
+    return dp / np.sqrt(np.linalg.eigvalsh(ref.P_pp[:, :2, :2])[:, 0])
+
+
+#: What the tests allow between the spliced and the full second pass [smoothed sigmas]: the splice runs
+#: only when its predicted error (filters.smoother_align.splice_error, dtheta * d) is <= SPLICE_TOL =
+#: 0.1; the constant in front of that first-order estimate is O(1) (measured 0.5-3 on simulated drives
+#: and WID trials without parameters), so three times the tolerance.
+DEVIATION_SIGMA = 0.3
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1])
+def test_splice_matches_the_full_second_pass_on_simulated_drives(seed):
+    """Wheel speed + NHC, two wheel IMUs, heading from GNSS, no augmented parameter: the second pass runs
+    to just past the alignment, and the spliced track is within DEVIATION_SIGMA of the full second
+    pass's at every epoch (same epochs), its covariance within a few per cent."""
+    from test_filters_smoother import _sim
+
+    rec, cfg = _sim(seed, 90.0, ("RL", "RR"), heading="gnss", wheel_speed=True, nhc=True, store_smoother=True,
+                    wheel_scale_std=0.0, odometry_yaw=False)
+    A, inp, res, full = _spliced_and_full(rec, cfg)
+    assert res.spliced_at is not None and res.event is None
+    assert res.t_second < res.spliced_at + 1.5 < inp.t_end - 30.0  # the second pass stopped early
+    r = _deviation_in_sigma(res.history, full.history)
+    assert r.max() < DEVIATION_SIGMA, r.max()
+    rel = np.abs(res.history.P_pp - full.history.P_pp).max() / np.abs(full.history.P_pp).max()
+    assert rel < 0.05, rel
+    assert not res.history.aligning.any()
+
+
+def test_passes_too_far_apart_get_the_full_second_pass():
+    """A splice tolerance of 0: the full second pass (the same track as without the first pass), and the
+    first pass's Tracker says so in its events."""
+    from test_filters_smoother import _sim
+
+    from filters.tracker import Tracker
+
+    rec, cfg = _sim(1, 45.0, ("RL", "RR"), heading="gnss", wheel_speed=True, nhc=True, store_smoother=True,
+                    odometry_yaw=False)
+    _, _, res, full = _spliced_and_full(rec, cfg, tol=0.0)
+    assert res.spliced_at is None and "splice error" in res.event.text and res.event.level == "WARN"
+    np.testing.assert_array_equal(res.history.p_n, full.history.p_n)
+    trk = Tracker(rec, cfg).run()
+    n = len(trk.events)
+    import filters.smoother_align as sa
+
+    old, sa.SPLICE_TOL = sa.SPLICE_TOL, 0.0
+    try:
+        trk.smoothed_history()
+    finally:
+        sa.SPLICE_TOL = old
+    assert len(trk.events) == n + 1 and trk.events[-1].text.startswith("smoother: full second pass")
+
+
+@pytest.mark.slow
+@pytest.mark.wid
+def test_splice_matches_the_full_second_pass_on_wid_trial08(wid_root):
+    """WID trial 08, EKF + NHC + wheel speed without the augmented parameters (degraded GNSS, seed 0):
+    spliced within DEVIATION_SIGMA of the full second pass at every epoch."""
+    from filters.tracker import TrackerConfig
+    from recordings.gnss_model import GNSS_DEGRADED_WID
+    from recordings.wid import degrade_gnss, load_wid_trial
+
+    rec = degrade_gnss(load_wid_trial(wid_root / "trial08", include_radial=False), GNSS_DEGRADED_WID, seed=0)
+    cfg = TrackerConfig(imu_id="RL", heading="gnss", wminet=False, gravity=9.7955, wheel_speed=True, nhc=True,
+                        store_smoother=True, wheel_scale_std=0.0, odometry_yaw=False)
+    _, _, res, full = _spliced_and_full(rec, cfg)
+    assert res.spliced_at is not None
+    r = _deviation_in_sigma(res.history, full.history)
+    assert r.max() < DEVIATION_SIGMA, r.max()
+    # the default configuration estimates the wheel scale, which the first pass's alignment reset drops:
+    # the full second pass, said in the event
+    _, _, res, full = _spliced_and_full(rec, dataclasses.replace(cfg, wheel_scale_std=0.01))
+    assert res.spliced_at is None and "wheel_scale" in res.event.text
+    np.testing.assert_array_equal(res.history.p_n, full.history.p_n)
