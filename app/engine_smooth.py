@@ -12,8 +12,8 @@ touches filter state or logs to Rerun, :mod:`app.engine`), reached through an en
 2. smoothing (a background thread): run by run, the second pass from the start to the alignment
    spliced onto the frozen store (:func:`filters.smoother_align.smooth_hindsight`), else
    :func:`filters.smoother.smooth_history` over the frozen store; the progress published after each
-   run (the backward pass is compiled ``nogil``; the second pass and the history rows are Python and share the interpreter with the
-   engine thread, which keeps stepping, more slowly meanwhile);
+   run (the backward pass is compiled ``nogil``; the second pass and the history rows are Python and
+   share the interpreter with the engine thread, which keeps stepping, more slowly meanwhile);
 3. publish (engine thread): if the engine's generation is still the job's, the smoothed tracks are
    logged through :func:`app.smooth_log.log_smoothed` (the entities of ``wekf replay --smooth``, with
    the press's number: a later press replaces the tracks of an earlier one) and
