@@ -24,6 +24,29 @@ def session():
     return Session(s.recording, smoothing_specs(s.specs), s.displacements, s.layout)
 
 
+def _rrd_sink(path, prefix):
+    """A ``rerun_factory`` for the engine that saves every generation's stream to ``path`` (recording id
+    ``<prefix>-<generation>``), and the list of the streams it made (to close with :func:`_close`)."""
+    import rerun as rr
+
+    streams = []
+
+    def factory(gen):
+        s = rr.RecordingStream("wekf-test", recording_id=f"{prefix}-{gen}")
+        s.save(str(path))
+        streams.append(s)
+        return s
+
+    return factory, streams
+
+
+def _close(streams):
+    """Flush and disconnect the streams of :func:`_rrd_sink` (the .rrd is complete afterwards)."""
+    for s in streams:
+        s.flush()
+        s.disconnect()
+
+
 def _hold_after_first_run(panel, until):
     """Wrap the panel's progress callback: the worker, having smoothed its first run, waits until
     ``until()`` holds (at most 60 s); returns the list of progress seen and whether the wait succeeded."""
@@ -48,17 +71,8 @@ def _hold_after_first_run(panel, until):
 
 
 def test_button_smooths_in_the_background_equal_to_offline(session, tmp_path):
-    import rerun as rr
-
     rrd = tmp_path / "live.rrd"
-    streams = []
-
-    def factory(gen):
-        s = rr.RecordingStream("wekf-test", recording_id=f"smooth-{gen}")
-        s.save(str(rrd))
-        streams.append(s)
-        return s
-
+    factory, streams = _rrd_sink(rrd, "smooth")
     eng = session.engine(rerun_factory=factory, config=EngineConfig(layout=session.layout, tick_s=0.02))
     panel = ControlPanel(eng, port=free_port("127.0.0.1", 18190), refresh_s=3600)
     try:
@@ -99,9 +113,7 @@ def test_button_smooths_in_the_background_equal_to_offline(session, tmp_path):
             np.testing.assert_allclose(got.p_n, off.p_n, rtol=0, atol=1e-9)
             np.testing.assert_allclose(got.P_pp, off.P_pp, rtol=1e-6, atol=1e-12)
             assert np.abs(got.p_n[:, :2] - filt.p_n[:, :2]).max() > 1e-3  # smoothing changed the track
-        for s in streams:
-            s.flush()
-            s.disconnect()
+        _close(streams)
         cols = _columns(rrd)
         for name, h in job.smoothed.items():
             static, _ = _rrd_rows(rrd, f"/world/runs/{name}/smoothed")  # a press logs the track static
@@ -179,17 +191,8 @@ def test_a_second_press_replaces_the_first_tracks(session, tmp_path):
     """Two presses in one generation (the second after replaying further): the .rrd read back holds the
     second press's track as the only (static) world / map track, the ellipses at the same bucket times
     (latest-at shows the second press's), and its own error series with the first press's hidden."""
-    import rerun as rr
-
     rrd = tmp_path / "two.rrd"
-    streams = []
-
-    def factory(gen):
-        s = rr.RecordingStream("wekf-test", recording_id=f"two-{gen}")
-        s.save(str(rrd))
-        streams.append(s)
-        return s
-
+    factory, streams = _rrd_sink(rrd, "two")
     eng = session.engine(rerun_factory=factory, config=EngineConfig(layout=session.layout, tick_s=0.02))
     panel = ControlPanel(eng, port=free_port("127.0.0.1", 18197), refresh_s=3600)
     jobs = []
@@ -206,9 +209,7 @@ def test_a_second_press_replaces_the_first_tracks(session, tmp_path):
         eng.stop()
         panel.close()
     assert jobs[0].generation == jobs[1].generation and jobs[1].t > jobs[0].t + 5.0
-    for s in streams:
-        s.flush()
-        s.disconnect()
+    _close(streams)
     for name in jobs[1].smoothed:
         first, second = jobs[0].smoothed[name], jobs[1].smoothed[name]
         assert len(second.t) > len(first.t) + 20
