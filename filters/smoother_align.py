@@ -23,7 +23,11 @@ stored rows by the fit's ``R3``, ``T``): that segment had no GNSS update and the
 P (position from one fix, heading from the fit, correlations zeroed), which is no Kalman step from the
 segment's last epoch, so no RTS gain links across it; a segment linked by hand would be the rigid fit
 of the dead-reckoned path again (what the filtered ``aligning`` rows already show), not a smoother.
-Cost: one more forward pass with the store (docs/filter.md, "RTS smoother").
+Cost: the second pass runs only to the first pass's first epoch after the alignment and is spliced
+onto the first pass's own smoother there (:mod:`filters.smoother_splice`: exact for a linear-Gaussian
+model); the full second pass runs when the splice's predicted error (:func:`splice_error`) exceeds
+:data:`SPLICE_TOL` or the filter estimates an augmented parameter (:data:`PARAMETER_KEYS`), and the
+first pass's events say so (docs/filter.md, "RTS smoother").
 
 The causal (filtered) track, its numbers and its alignment are untouched: the second pass is a
 separate Tracker. A later re-alignment (the filter lost) still breaks the second pass's chain there.
@@ -42,11 +46,9 @@ from filters.displacements import DisplacementFixes
 from filters.esekf import FilterDivergence
 from filters.heading import AlignmentFit
 from filters.history import HIST_FIELDS, Event, History
-from filters.odometry import BIAS_KEY
 from filters.smoother import _error_row, history_rows, smooth_history
 from filters.smoother_splice import splice
 from filters.smoother_store import SmootherStore
-from filters.wheel_scale import SCALE_KEY
 from recordings.conventions import wrap_angle
 from recordings.model import Recording
 
@@ -144,15 +146,11 @@ class FirstPass:
 #: pass (a tenth of a sigma: well inside the smoothed NEES band's width; docs/filter.md).
 SPLICE_TOL = 0.1
 
-#: Augmented parameters (random constants: :meth:`filters.esekf.ESEKF.add_parameter`) that live across
-#: the junction: the splice needs the stored 15 core states to carry everything the passes know at the
-#: junction, and the two passes know a parameter differently (the first pass's knowledge is not stored),
-#: so a run that estimates one gets the full second pass (measured on WID trial 08: docs/filter.md).
-PARAMETER_KEYS = (SCALE_KEY, BIAS_KEY)
-
 #: How far past the junction the second pass runs [s] before its epoch there is looked up (its
 #: history records the junction epoch when it reaches it; the margin covers a pushed replay's lag).
 JUNCTION_MARGIN_S = 1.0
+#: How much further the second pass runs between two looks for the junction (find_junction) [s].
+JUNCTION_STEP_S = 2.0
 
 
 def junction_row(history: History) -> int | None:
@@ -192,55 +190,88 @@ class HindsightResult:
     event: Event | None = None
 
 
-def splice_error(x_fA: np.ndarray, P_fA: np.ndarray, x_fB: np.ndarray) -> float:
+def splice_error(x_fA: np.ndarray, P_fA: np.ndarray, x_fB: np.ndarray, P_fB: np.ndarray) -> float:
     """The splice's expected deviation from the full second pass in smoothed sigmas
-    (:mod:`filters.smoother_splice`: the Jacobians after the junction differ by a relative ``dtheta``,
-    the two passes' attitude difference [rad], applied to a correction of ``d`` sigmas, the Mahalanobis
-    distance of the two filtered states at the junction): ``dtheta * d``."""
+    (:mod:`filters.smoother_splice`): after the junction the two passes linearize at attitudes that
+    differ by ``dtheta`` [rad], which changes the Jacobians by a relative ``dtheta``, applied to a
+    correction of ``d`` sigmas (the Mahalanobis distance of the two filtered states at the junction):
+    ``dtheta * d``. ``dtheta`` is their attitude difference at the junction or, when larger, their
+    combined attitude sigma (what the difference may grow to later: both estimate the same attitude)."""
     e = _error_row(np.asarray(x_fA, dtype=float), np.asarray(x_fB, dtype=float))
     d = float(np.sqrt(max(e @ np.linalg.solve(np.asarray(P_fA, dtype=float), e), 0.0)))
-    return float(np.linalg.norm(e[6:9])) * d
+    sig = math.sqrt(float(np.trace(np.asarray(P_fA)[6:9, 6:9]) + np.trace(np.asarray(P_fB)[6:9, 6:9])))
+    return max(float(np.linalg.norm(e[6:9])), sig) * d
+
+
+def parameters_agree(par_A: np.ndarray, par_B: np.ndarray, tol: float) -> bool:
+    """Whether two passes know the augmented parameters alike at an epoch (rows of
+    :meth:`SmootherStore.parameters`, (K, 2) mean and variance): the same ones held, each mean within
+    ``tol`` of the second pass's sigma and the variances within a factor ``1 + tol``."""
+    held_A, held_B = np.isfinite(par_A[:, 1]), np.isfinite(par_B[:, 1])
+    if np.any(held_A != held_B):
+        return False
+    for (m_a, v_a), (m_b, v_b) in zip(par_A[held_A], par_B[held_B], strict=True):
+        if v_a <= 0.0 or v_b <= 0.0 or abs(m_a - m_b) > tol * math.sqrt(v_b):
+            return False
+        if max(v_a / v_b, v_b / v_a) > 1 + tol:
+            return False
+    return True
+
+
+def find_junction(first: FirstPass, j0: int, second: Any, tol: float) -> tuple[int, int] | None:
+    """The splice's junction if the second pass's newest epoch will do: an epoch at or after the first
+    pass's row ``j0`` that both passes recorded, at which their parameters agree
+    (:func:`parameters_agree`) and :func:`splice_error` is within ``tol``. Returns (first pass row,
+    second pass row), or None (not yet: the caller runs the second pass further and asks again)."""
+    st_B, t_A, t_B = second.smoother_store, first.history.t, second.history.t
+    if len(st_B) != len(t_B) or len(first.store) != len(t_A) or not len(t_B):
+        return None
+    for jb in range(len(t_B) - 1, max(len(t_B) - 4, -1), -1):  # the newest common epoch
+        ka = int(np.searchsorted(t_A, t_B[jb]))
+        if ka < j0:
+            return None
+        if ka < len(t_A) and abs(float(t_A[ka]) - float(t_B[jb])) < 1e-9:
+            break
+    else:
+        return None
+    if not parameters_agree(first.store.parameters(ka, ka + 1)[0], st_B.parameters(jb, jb + 1)[0], tol):
+        return None
+    fA, fB = first.store.epochs(ka, ka + 1), st_B.epochs(jb, jb + 1)
+    return (ka, jb) if splice_error(fA.x_post[0], fA.P_post[0], fB.x_post[0], fB.P_post[0]) <= tol else None
 
 
 def smooth_hindsight(inputs: HindsightInputs, tracker_cls: type, first: FirstPass | None = None,
                      tol: float | None = None) -> HindsightResult | None:
     """The smoothed history of the second pass (module doc); None when it diverged (the caller falls
     back to the first pass's own smoother). With the first pass (``first``) the second pass runs only
-    to the first pass's first epoch after the alignment and is spliced onto the first pass's smoother
-    there (:func:`filters.smoother_splice.splice`) when :func:`splice_error` is within ``tol`` (default
-    :data:`SPLICE_TOL`) and no parameter is estimated (:data:`PARAMETER_KEYS`); else,
-    without ``first``, or when the second pass has no epoch at the junction's time, the full second
-    pass (and an event that says why)."""
+    until an epoch after the first pass's alignment at which the two passes' parameters agree and the
+    splice's predicted error is within ``tol`` (default :data:`SPLICE_TOL`; :func:`find_junction`,
+    looked for every :data:`JUNCTION_STEP_S`), and is spliced onto the first pass's smoother there
+    (:func:`filters.smoother_splice.splice`); else, or without ``first``, the full second pass (and
+    an event that says why)."""
     tol = SPLICE_TOL if tol is None else tol
-    j_A = None if first is None else junction_row(first.history)
-    why, resume = "", None
+    j0 = None if first is None else junction_row(first.history)
+    why = "" if first is None else "no epoch after the alignment in the first pass"
     try:
-        if first is not None and j_A is not None:
-            t_j = float(first.history.t[j_A])
-            t_stop = t_j + JUNCTION_MARGIN_S
-            trk = second_pass(inputs, tracker_cls, t_stop=t_stop)
-            resume = (trk, t_stop)
-            hb = trk.history
-            j_B = int(np.searchsorted(hb.t, t_j))
-            same = len(trk.smoother_store) == len(hb.t) and len(first.store) == len(first.history.t)
-            params = [c.key for c in (() if trk.ekf is None else trk.ekf.clones) if c.key in PARAMETER_KEYS]
-            if params:
-                why = (f"the filter estimates {', '.join(params)}: what the passes know of it crosses the "
-                       "junction outside the stored core states")
-            elif same and j_B < len(hb.t) and abs(float(hb.t[j_B]) - t_j) < 1e-9:
-                fA, fB = first.store.epochs(j_A, j_A + 1), trk.smoother_store.epochs(j_B, j_B + 1)
-                err = splice_error(fA.x_post[0], fA.P_post[0], fB.x_post[0])
-                if err <= tol:
+        if first is None or j0 is None:
+            trk = second_pass(inputs, tracker_cls)
+        else:
+            t = float(first.history.t[j0]) + JUNCTION_MARGIN_S
+            trk = second_pass(inputs, tracker_cls, t_stop=t)
+            while True:
+                jn = find_junction(first, j0, trk, tol)
+                if jn is not None:
+                    j_A, j_B = jn
                     x_s, P_s = splice(first.store, j_A, trk.smoother_store, j_B)
-                    filtered = concat_histories(hb, 0, j_B, first.history, j_A)
-                    return HindsightResult(history_rows(x_s, P_s, filtered, trk.geom), t_j, float(trk.t))
-                why = (f"the passes differ at the junction t = {t_j:.2f} s: splice error ~{err:.2f} sigma > "
-                       f"{tol:g}")
-            else:
-                why = f"the second pass has no epoch at the junction t = {t_j:.3f} s"
-        elif first is not None:
-            why = "no epoch after the alignment in the first pass"
-        trk = second_pass(inputs, tracker_cls, resume=resume)
+                    filtered = concat_histories(trk.history, 0, j_B, first.history, j_A)
+                    return HindsightResult(history_rows(x_s, P_s, filtered, trk.geom),
+                                           float(first.history.t[j_A]), float(trk.t))
+                if t >= inputs.t_end:
+                    break
+                trk = second_pass(inputs, tracker_cls, t_stop=t + JUNCTION_STEP_S, resume=(trk, t))
+                t += JUNCTION_STEP_S
+            why = (f"no epoch after the alignment at {float(first.history.t[j0]):.2f} s where the passes "
+                   f"agree within {tol:g} sigma")
     except FilterDivergence:
         return None
     h = smooth_history(trk.smoother_store, trk.history, trk.geom)

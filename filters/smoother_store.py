@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import copy
 from dataclasses import dataclass
+from typing import Any
 
 import numba
 import numpy as np
@@ -37,6 +38,10 @@ _IU = np.triu_indices(N_ERR)
 _EYE = np.eye(N_ERR)
 N_TRI = _IU[0].size  # 120 entries of a packed symmetric 15 x 15 matrix
 NOM = 17  # a nominal state as one row: p_n, v_n, q_nb, b_a, b_g; then the epoch's dt (see mark)
+#: Augmented parameters (random constants, :meth:`~filters.esekf.ESEKF.add_parameter`) whose marginal
+#: (mean, variance) is recorded per epoch: the keys of :mod:`filters.wheel_scale` and
+#: :mod:`filters.odometry` (the splice of :mod:`filters.smoother_align` compares two passes by them).
+PARAMETER_KEYS = ("wheel_scale", "odo_beta")
 
 
 def pack_sym(P: np.ndarray) -> np.ndarray:
@@ -165,17 +170,19 @@ class SmootherStore:
         self._nom: list[np.ndarray] = []  # chunks (CHUNK, 2, 16) float64: posterior, prior
         self._cov: list[np.ndarray] = []  # chunks (CHUNK, 2, 120) float32: posterior, prior
         self._gain: list[np.ndarray] = []  # chunks (CHUNK, 15, 15) float32: C of the epoch before
+        self._par: list[np.ndarray] = []  # chunks (CHUNK, len(PARAMETER_KEYS), 2): mean, var (NaN: absent)
 
     def __len__(self) -> int:
         return self.n
 
     @property
     def nbytes(self) -> int:
-        return sum(a.nbytes for a in self._nom + self._cov + self._gain)
+        return sum(a.nbytes for a in self._nom + self._cov + self._gain + self._par)
 
-    def mark(self, x: NominalState, P: np.ndarray, dt: float) -> None:
+    def mark(self, x: NominalState, P: np.ndarray, dt: float, ekf: Any = None) -> None:
         """Close an epoch: posterior ``x``, ``P`` (the state just recorded in the history) and ``dt``,
-        the epoch time minus the state's (:func:`filters.history.record_epoch`'s)."""
+        the epoch time minus the state's (:func:`filters.history.record_epoch`'s); ``ekf`` (the
+        :class:`~filters.esekf.ESEKF`): its :data:`PARAMETER_KEYS` marginals are recorded too."""
         log = self.log
         P_post = np.array(P[:N_ERR, :N_ERR], dtype=float)
         x_prior = x if log.x_prior is None else log.x_prior
@@ -185,6 +192,14 @@ class SmootherStore:
             self._nom.append(np.empty((CHUNK, 2, NOM)))
             self._cov.append(np.empty((CHUNK, 2, N_TRI), STORE_DTYPE))
             self._gain.append(np.zeros((CHUNK, N_ERR, N_ERR), STORE_DTYPE))
+            self._par.append(np.full((CHUNK, len(PARAMETER_KEYS), 2), np.nan))
+        if ekf is not None and ekf.clones:
+            for i, key in enumerate(PARAMETER_KEYS):
+                try:
+                    col, c = ekf.clone_index(key)
+                except KeyError:
+                    continue
+                self._par[k][j, i] = c.value[0], ekf.kf.P[col, col]
         _put_nominal(self._nom[k][j, 0], x, dt)
         _put_nominal(self._nom[k][j, 1], x_prior, 0.0)
         link = self.n > 0 and not log.broken and self._P_last is not None
@@ -217,6 +232,16 @@ class SmootherStore:
         return SmootherEpochs(nom[:, 0].copy(), nom[:, 1].copy(), unpack_sym(cov[:, 0]),
                               unpack_sym(cov[:, 1]), C)
 
+    def parameters(self, a: int = 0, b: int | None = None) -> np.ndarray:
+        """Rows ``a:b`` of the recorded parameter marginals, (N, len(PARAMETER_KEYS), 2): mean and
+        variance per key, NaN where the filter did not hold it."""
+        b = self.n if b is None else min(b, self.n)
+        a = min(max(0, a), b)
+        if b == a:
+            return np.zeros((0, len(PARAMETER_KEYS), 2))
+        k0, k1 = a // CHUNK, (b - 1) // CHUNK
+        return np.concatenate(self._par[k0:k1 + 1])[a - k0 * CHUNK:b - k0 * CHUNK].copy()
+
     def frozen(self) -> SmootherStore:
         """The rows so far as a store that later :meth:`mark` calls on this one do not change (to smooth
         in another thread while this store grows). No copy: the chunks are shared, since marking only
@@ -227,6 +252,7 @@ class SmootherStore:
         out.n = self.n
         out._P_last = None if self._P_last is None else self._P_last.copy()
         out._nom, out._cov, out._gain = list(self._nom), list(self._cov), list(self._gain)
+        out._par = list(self._par)
         return out
 
     def snapshot(self) -> StoreSnapshot:
@@ -237,7 +263,10 @@ class SmootherStore:
         """Back to the snapshot's epochs (the rows after it are dropped, its transition log restored).
         The gain of the snapshot's last row is recomputed when the next epoch is marked."""
         self.n = min(self.n, s.n)
-        self._nom, self._cov, self._gain = (lst[: -(-self.n // CHUNK)] for lst in (self._nom, self._cov,
-                                                                                    self._gain))
+        self._nom, self._cov, self._gain, self._par = (lst[: -(-self.n // CHUNK)] for lst in (
+            self._nom, self._cov, self._gain, self._par))
+        k, j = divmod(self.n, CHUNK)
+        if j:  # rows past n of the kept chunk: absent until marked again
+            self._par[k][j:] = np.nan
         self.log = copy.deepcopy(s.log)
         self._P_last = None if s.P_last is None else s.P_last.copy()

@@ -675,7 +675,7 @@ class Tracker:
         record_epoch(h, t, self.ekf.x, self.ekf.P, t - self.ekf.t, self.geom,
                      None if ref is None else ref[:2])
         if self.smoother_store is not None:
-            self.smoother_store.mark(self.ekf.x, self.ekf.P, t - self.ekf.t)
+            self.smoother_store.mark(self.ekf.x, self.ekf.P, t - self.ekf.t, self.ekf)
 
     # --- initialization ---------------------------------------------------------------------------
     def _initialize(self) -> None:

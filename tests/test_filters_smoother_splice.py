@@ -150,7 +150,7 @@ def test_passes_too_far_apart_get_the_full_second_pass():
     rec, cfg = _sim(1, 45.0, ("RL", "RR"), heading="gnss", wheel_speed=True, nhc=True, store_smoother=True,
                     odometry_yaw=False)
     _, _, res, full = _spliced_and_full(rec, cfg, tol=0.0)
-    assert res.spliced_at is None and "splice error" in res.event.text and res.event.level == "WARN"
+    assert res.spliced_at is None and "agree within 0 sigma" in res.event.text and res.event.level == "WARN"
     np.testing.assert_array_equal(res.history.p_n, full.history.p_n)
     trk = Tracker(rec, cfg).run()
     n = len(trk.events)
@@ -166,22 +166,61 @@ def test_passes_too_far_apart_get_the_full_second_pass():
 
 @pytest.mark.slow
 @pytest.mark.wid
-def test_splice_matches_the_full_second_pass_on_wid_trial08(wid_root):
-    """WID trial 08, EKF + NHC + wheel speed without the augmented parameters (degraded GNSS, seed 0):
-    spliced within DEVIATION_SIGMA of the full second pass at every epoch."""
+@pytest.mark.parametrize("parameters", [False, True])
+def test_splice_matches_the_full_second_pass_on_wid_trial08(wid_root, parameters):
+    """WID trial 08, EKF + NHC + wheel speed (degraded GNSS, seed 0), without and with the augmented
+    parameters (wheel scale, odometry yaw bias; the default): spliced within DEVIATION_SIGMA of the full
+    second pass at every epoch. With the parameters the junction comes later: the alignment reset drops
+    them in the first pass, and the two passes' estimates of them agree only tens of seconds later."""
     from filters.tracker import TrackerConfig
     from recordings.gnss_model import GNSS_DEGRADED_WID
     from recordings.wid import degrade_gnss, load_wid_trial
 
     rec = degrade_gnss(load_wid_trial(wid_root / "trial08", include_radial=False), GNSS_DEGRADED_WID, seed=0)
     cfg = TrackerConfig(imu_id="RL", heading="gnss", wminet=False, gravity=9.7955, wheel_speed=True, nhc=True,
-                        store_smoother=True, wheel_scale_std=0.0, odometry_yaw=False)
-    _, _, res, full = _spliced_and_full(rec, cfg)
-    assert res.spliced_at is not None
+                        store_smoother=True)
+    if not parameters:
+        cfg = dataclasses.replace(cfg, wheel_scale_std=0.0, odometry_yaw=False)
+    A, inp, res, full = _spliced_and_full(rec, cfg)
+    t_al = A.heading.t_aligned
+    assert res.spliced_at is not None and res.t_second < inp.t_end - 10.0
+    assert (res.spliced_at > t_al + 20.0) if parameters else (res.spliced_at < t_al + 2.0)
     r = _deviation_in_sigma(res.history, full.history)
     assert r.max() < DEVIATION_SIGMA, r.max()
-    # the default configuration estimates the wheel scale, which the first pass's alignment reset drops:
-    # the full second pass, said in the event
-    _, _, res, full = _spliced_and_full(rec, dataclasses.replace(cfg, wheel_scale_std=0.01))
-    assert res.spliced_at is None and "wheel_scale" in res.event.text
-    np.testing.assert_array_equal(res.history.p_n, full.history.p_n)
+
+
+def test_the_store_records_the_parameter_marginals():
+    """SmootherStore.mark with the filter: the PARAMETER_KEYS marginals per epoch (NaN when absent), the
+    keys those of the modules that add them, and a restore forgets the rows after the snapshot."""
+    from types import SimpleNamespace
+
+    from filters.odometry import BIAS_KEY
+    from filters.smoother_store import PARAMETER_KEYS, SmootherStore
+    from filters.state import NominalState
+    from filters.wheel_scale import SCALE_KEY
+
+    assert PARAMETER_KEYS == (SCALE_KEY, BIAS_KEY)
+    x = NominalState(np.zeros(3), np.zeros(3), np.array([1.0, 0, 0, 0]), np.zeros(3), np.zeros(3))
+    P = np.eye(16) * 0.5
+    P[15, 15] = 4e-4
+
+    def ekf(held):
+        clones = [SimpleNamespace(key=SCALE_KEY, value=np.array([0.01]))] if held else []
+
+        def clone_index(key):
+            for c in clones:
+                if c.key == key:
+                    return 15, c
+            raise KeyError(key)
+
+        return SimpleNamespace(clones=clones, clone_index=clone_index, kf=SimpleNamespace(P=P))
+
+    st = SmootherStore()
+    st.mark(x, P, 0.0, ekf(False))
+    snap = st.snapshot()
+    st.mark(x, P, 0.0, ekf(True))
+    par = st.parameters()
+    assert np.isnan(par[0]).all() and par[1, 0].tolist() == [0.01, 4e-4] and np.isnan(par[1, 1]).all()
+    st.restore(snap)
+    st.mark(x, P, 0.0, None)
+    assert np.isnan(st.parameters()[1]).all()
