@@ -150,7 +150,7 @@ SPLICE_TOL = 0.1
 #: history records the junction epoch when it reaches it; the margin covers a pushed replay's lag).
 JUNCTION_MARGIN_S = 1.0
 #: How much further the second pass runs between two looks for the junction (find_junction) [s].
-JUNCTION_STEP_S = 2.0
+JUNCTION_STEP_S = 5.0
 
 
 def junction_row(history: History) -> int | None:
@@ -223,14 +223,17 @@ def find_junction(first: FirstPass, j0: int, second: Any, tol: float) -> tuple[i
     pass's row ``j0`` that both passes recorded, at which their parameters agree
     (:func:`parameters_agree`) and :func:`splice_error` is within ``tol``. Returns (first pass row,
     second pass row), or None (not yet: the caller runs the second pass further and asks again)."""
-    st_B, t_A, t_B = second.smoother_store, first.history.t, second.history.t
-    if len(st_B) != len(t_B) or len(first.store) != len(t_A) or not len(t_B):
+    st_B, t_A = second.smoother_store, first.history.t
+    n_B = len(st_B)
+    if len(first.store) != len(t_A) or not n_B:
         return None
-    for jb in range(len(t_B) - 1, max(len(t_B) - 4, -1), -1):  # the newest common epoch
-        ka = int(np.searchsorted(t_A, t_B[jb]))
+    t_B = st_B.times(n_B - 4)  # the newest epochs' times (the store's: no history rebuilt)
+    for i in range(len(t_B) - 1, -1, -1):  # the newest common epoch
+        jb = n_B - len(t_B) + i
+        ka = int(np.searchsorted(t_A, t_B[i]))
         if ka < j0:
             return None
-        if ka < len(t_A) and abs(float(t_A[ka]) - float(t_B[jb])) < 1e-9:
+        if ka < len(t_A) and abs(float(t_A[ka]) - float(t_B[i])) < 1e-9:
             break
     else:
         return None
@@ -262,6 +265,8 @@ def smooth_hindsight(inputs: HindsightInputs, tracker_cls: type, first: FirstPas
                 jn = find_junction(first, j0, trk, tol)
                 if jn is not None:
                     j_A, j_B = jn
+                    if len(trk.history.t) != len(trk.smoother_store):
+                        raise ValueError("the second pass's store and history differ in length")
                     x_s, P_s = splice(first.store, j_A, trk.smoother_store, j_B)
                     filtered = concat_histories(trk.history, 0, j_B, first.history, j_A)
                     return HindsightResult(history_rows(x_s, P_s, filtered, trk.geom),

@@ -44,6 +44,14 @@ NOM = 17  # a nominal state as one row: p_n, v_n, q_nb, b_a, b_g; then the epoch
 PARAMETER_KEYS = ("wheel_scale", "odo_beta")
 
 
+def _rows(chunks: list[np.ndarray], a: int, b: int) -> np.ndarray:
+    """Rows ``a:b`` (0 <= a < b <= rows stored) of a chunked array: a view when they lie in one chunk."""
+    k0, k1 = a // CHUNK, (b - 1) // CHUNK
+    if k0 == k1:
+        return chunks[k0][a - k0 * CHUNK:b - k0 * CHUNK]
+    return np.concatenate(chunks[k0:k1 + 1])[a - k0 * CHUNK:b - k0 * CHUNK]
+
+
 def pack_sym(P: np.ndarray) -> np.ndarray:
     """The upper triangle of a symmetric (15, 15) matrix, row-major (120,)."""
     return P[_IU]
@@ -171,18 +179,20 @@ class SmootherStore:
         self._cov: list[np.ndarray] = []  # chunks (CHUNK, 2, 120) float32: posterior, prior
         self._gain: list[np.ndarray] = []  # chunks (CHUNK, 15, 15) float32: C of the epoch before
         self._par: list[np.ndarray] = []  # chunks (CHUNK, len(PARAMETER_KEYS), 2): mean, var (NaN: absent)
+        self._t: list[np.ndarray] = []  # chunks (CHUNK,): the epoch's time (NaN: marked without the filter)
 
     def __len__(self) -> int:
         return self.n
 
     @property
     def nbytes(self) -> int:
-        return sum(a.nbytes for a in self._nom + self._cov + self._gain + self._par)
+        return sum(a.nbytes for a in self._nom + self._cov + self._gain + self._par + self._t)
 
     def mark(self, x: NominalState, P: np.ndarray, dt: float, ekf: Any = None) -> None:
         """Close an epoch: posterior ``x``, ``P`` (the state just recorded in the history) and ``dt``,
         the epoch time minus the state's (:func:`filters.history.record_epoch`'s); ``ekf`` (the
-        :class:`~filters.esekf.ESEKF`): its :data:`PARAMETER_KEYS` marginals are recorded too."""
+        :class:`~filters.esekf.ESEKF`): its :data:`PARAMETER_KEYS` marginals and the epoch's time are
+        recorded too."""
         log = self.log
         P_post = np.array(P[:N_ERR, :N_ERR], dtype=float)
         x_prior = x if log.x_prior is None else log.x_prior
@@ -193,6 +203,8 @@ class SmootherStore:
             self._cov.append(np.empty((CHUNK, 2, N_TRI), STORE_DTYPE))
             self._gain.append(np.zeros((CHUNK, N_ERR, N_ERR), STORE_DTYPE))
             self._par.append(np.full((CHUNK, len(PARAMETER_KEYS), 2), np.nan))
+            self._t.append(np.full(CHUNK, np.nan))
+        self._t[k][j] = np.nan if ekf is None else ekf.t + dt
         if ekf is not None and ekf.clones:
             for i, key in enumerate(PARAMETER_KEYS):
                 try:
@@ -222,15 +234,19 @@ class SmootherStore:
             z = np.zeros((0, N_ERR, N_ERR))
             return SmootherEpochs(np.zeros((0, NOM)), np.zeros((0, NOM)), z, z.copy(), z.copy())
 
-        def rows(chunks: list[np.ndarray]) -> np.ndarray:
-            k0, k1 = a // CHUNK, (b - 1) // CHUNK
-            return np.concatenate(chunks[k0:k1 + 1])[a - k0 * CHUNK:b - k0 * CHUNK]
-
-        nom, cov = rows(self._nom), rows(self._cov)
-        C = np.asarray(rows(self._gain), dtype=float)
+        nom, cov = _rows(self._nom, a, b), _rows(self._cov, a, b)
+        C = np.array(_rows(self._gain, a, b), dtype=float)
         C[-1] = 0.0
         return SmootherEpochs(nom[:, 0].copy(), nom[:, 1].copy(), unpack_sym(cov[:, 0]),
                               unpack_sym(cov[:, 1]), C)
+
+    def times(self, a: int = 0, b: int | None = None) -> np.ndarray:
+        """Rows ``a:b`` of the recorded epoch times (NaN where marked without the filter)."""
+        b = self.n if b is None else min(b, self.n)
+        a = min(max(0, a), b)
+        if b == a:
+            return np.zeros(0)
+        return _rows(self._t, a, b).copy()
 
     def parameters(self, a: int = 0, b: int | None = None) -> np.ndarray:
         """Rows ``a:b`` of the recorded parameter marginals, (N, len(PARAMETER_KEYS), 2): mean and
@@ -239,8 +255,7 @@ class SmootherStore:
         a = min(max(0, a), b)
         if b == a:
             return np.zeros((0, len(PARAMETER_KEYS), 2))
-        k0, k1 = a // CHUNK, (b - 1) // CHUNK
-        return np.concatenate(self._par[k0:k1 + 1])[a - k0 * CHUNK:b - k0 * CHUNK].copy()
+        return _rows(self._par, a, b).copy()
 
     def frozen(self) -> SmootherStore:
         """The rows so far as a store that later :meth:`mark` calls on this one do not change (to smooth
@@ -252,7 +267,7 @@ class SmootherStore:
         out.n = self.n
         out._P_last = None if self._P_last is None else self._P_last.copy()
         out._nom, out._cov, out._gain = list(self._nom), list(self._cov), list(self._gain)
-        out._par = list(self._par)
+        out._par, out._t = list(self._par), list(self._t)
         return out
 
     def snapshot(self) -> StoreSnapshot:
@@ -263,8 +278,8 @@ class SmootherStore:
         """Back to the snapshot's epochs (the rows after it are dropped, its transition log restored).
         The gain of the snapshot's last row is recomputed when the next epoch is marked."""
         self.n = min(self.n, s.n)
-        self._nom, self._cov, self._gain, self._par = (lst[: -(-self.n // CHUNK)] for lst in (
-            self._nom, self._cov, self._gain, self._par))
+        self._nom, self._cov, self._gain, self._par, self._t = (lst[: -(-self.n // CHUNK)] for lst in (
+            self._nom, self._cov, self._gain, self._par, self._t))
         k, j = divmod(self.n, CHUNK)
         if j:  # rows past n of the kept chunk: absent until marked again
             self._par[k][j:] = np.nan

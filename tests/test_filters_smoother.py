@@ -177,8 +177,9 @@ def test_store_memory_per_epoch():
     rec, cfg = _sim(0, 10.0, store_smoother=True)
     trk = Tracker(rec, cfg).run()
     st = trk.smoother_store
-    # one chunk allocated: 2 x 17 float64 + 2 x 120 float32 + 225 float32 per epoch
-    assert st.nbytes == 4096 * (2 * 17 * 8 + 2 * 120 * 4 + 225 * 4)
+    # one chunk allocated: 2 x 17 float64 + 2 x 120 float32 + 225 float32 per epoch, and the parameters'
+    # mean and variance (2 keys x 2 float64), the epoch time
+    assert st.nbytes == 4096 * (2 * 17 * 8 + 2 * 120 * 4 + 225 * 4 + 2 * 2 * 8 + 8)
 
 
 def test_compiled_error_and_injection_match_the_state_conventions():
