@@ -190,8 +190,9 @@ def test_splice_matches_the_full_second_pass_on_wid_trial08(wid_root, parameters
 
 
 def test_the_store_records_the_parameter_marginals():
-    """SmootherStore.mark with the filter: the PARAMETER_KEYS marginals per epoch (NaN when absent), the
-    keys those of the modules that add them, and a restore forgets the rows after the snapshot."""
+    """SmootherStore.mark with the filter: the PARAMETER_KEYS marginals and the epoch time per epoch (NaN
+    when absent), the keys those of the modules that add them, and a restore forgets the rows after the
+    snapshot."""
     from types import SimpleNamespace
 
     from filters.odometry import BIAS_KEY
@@ -213,7 +214,7 @@ def test_the_store_records_the_parameter_marginals():
                     return 15, c
             raise KeyError(key)
 
-        return SimpleNamespace(clones=clones, clone_index=clone_index, kf=SimpleNamespace(P=P))
+        return SimpleNamespace(clones=clones, clone_index=clone_index, kf=SimpleNamespace(P=P), t=2.0)
 
     st = SmootherStore()
     st.mark(x, P, 0.0, ekf(False))
@@ -221,6 +222,7 @@ def test_the_store_records_the_parameter_marginals():
     st.mark(x, P, 0.0, ekf(True))
     par = st.parameters()
     assert np.isnan(par[0]).all() and par[1, 0].tolist() == [0.01, 4e-4] and np.isnan(par[1, 1]).all()
+    assert st.times().tolist() == [2.0, 2.0]
     st.restore(snap)
     st.mark(x, P, 0.0, None)
-    assert np.isnan(st.parameters()[1]).all()
+    assert np.isnan(st.parameters()[1]).all() and np.isnan(st.times()[1])
