@@ -43,7 +43,7 @@ from filters.kernels import (
 )
 from filters.small import cross1, dcm1, skew1
 from filters.state import BG, N_ERR, PHI, NominalState, P, V
-from recordings.model import Platform
+from recordings.model import GnssStream, Platform
 
 E_Z = np.array([0.0, 0.0, 1.0])
 _SKEW_EZ = skew1(E_Z)
@@ -207,6 +207,21 @@ def point_velocity(x: NominalState, geom: ImuGeometry, w_raw: np.ndarray) -> tup
     H[:, PHI] = -skew1(s)
     H[:, BG] = -C_nb @ skew1(geom.lever_b)
     return v, H
+
+
+def gnss_std_table(gnss: GnssStream, std: tuple[float, float, float] | None,
+                   default_std: tuple[float, float, float]) -> np.ndarray:
+    """(n, 3) 1-sigma E, N, U of every fix [m]: ``std`` (a configured override) for all, else the fix's
+    own ``std_n`` where it is finite and > 0, else ``default_std``."""
+    n = len(gnss)
+    if std is not None:
+        return np.broadcast_to(np.asarray(std, dtype=float), (n, 3)).copy()
+    tab = np.broadcast_to(np.asarray(default_std, dtype=float), (n, 3)).copy()
+    if gnss.std_n is not None:
+        own = np.asarray(gnss.std_n, dtype=float)
+        ok = np.all(np.isfinite(own) & (own > 0), axis=1)
+        tab[ok] = own[ok]
+    return tab
 
 
 # --- measurement models -------------------------------------------------------------------------------

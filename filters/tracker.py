@@ -47,7 +47,7 @@ from filters.gap_bridge import GapBridge, drop_bridge, is_open
 from filters.heading import HeadingAligner, HeadingSnapshot, initial_state, truth_yaw_track, wheel_geometries
 from filters.history import HIST_FIELDS, Event, History, HistoryBuffer, record_epoch
 from filters.imu_gaps import ImuSamples, coast, gap_event, yaw_rate_before
-from filters.measurements import ImuGeometry, Measurement, gnss_position, nhc, wheel_speed
+from filters.measurements import ImuGeometry, Measurement, gnss_position, gnss_std_table, nhc, wheel_speed
 from filters.mechanization import MechanizationSettings
 from filters.odometry import OdometryYaw
 from filters.small import dcm1
@@ -637,22 +637,13 @@ class Tracker:
             self.ekf.notes.clear()
 
     def _gnss_std(self, i: int) -> np.ndarray:
-        """1-sigma E, N, U of fix i [m]: the config's, else the fix's own when valid, else the default;
-        times sqrt of the current R inflation. The per-fix choice is made once for all fixes."""
+        """1-sigma E, N, U of fix i [m] (:func:`filters.measurements.gnss_std_table`, built once) times
+        sqrt of the current R inflation."""
         tab = self._gnss_std_tab
         if tab is None:
             g = self.recording.gnss
             assert g is not None
-            n = len(g)
-            if self.cfg.gnss_std is not None:
-                tab = np.broadcast_to(np.asarray(self.cfg.gnss_std, dtype=float), (n, 3)).copy()
-            else:
-                tab = np.broadcast_to(np.asarray(self.cfg.gnss_default_std, dtype=float), (n, 3)).copy()
-                if g.std_n is not None:
-                    own = np.asarray(g.std_n, dtype=float)
-                    ok = np.all(np.isfinite(own) & (own > 0), axis=1)
-                    tab[ok] = own[ok]
-            self._gnss_std_tab = tab
+            tab = self._gnss_std_tab = gnss_std_table(g, self.cfg.gnss_std, self.cfg.gnss_default_std)
         return tab[i] * math.sqrt(self._s.switches["gnss_r_scale"])
 
     def _gnss_measurement(self, t: float, i: int) -> Measurement:
