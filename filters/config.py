@@ -64,6 +64,15 @@ class TrackerConfig:
     odometry_yaw_imus: tuple[str, str] | None = None  # (left, right) IMU ids; None: the default pair
     odometry_yaw_white_rel_std: float = 0.002  # non-constant left/right radius mismatch (load, camber)
     odometry_yaw_bias_time_s: float = 600.0  # the per-metre yaw bias may change by its prior sigma in this
+    # chassis gyro heading increment (filters.odometry.ChassisYaw): a body IMU's integrated rate about its
+    # rest-window vertical against the filter's heading change over an interval (a cloned yaw). None: on
+    # with wheel_speed where the recording has a chassis IMU stream besides the (wheel) filter IMU
+    chassis_yaw: bool | None = None
+    chassis_yaw_interval_s: float = 1.0  # a whole number of wheel epochs (1 / wheel_rate_hz)
+    chassis_noise: ImuNoise = field(default_factory=ImuNoise)  # the chassis IMU's profile (DOT class)
+    # the body's tilt against its rest-window attitude (road grade, roll in turns, pitch in braking): the
+    # error of integrating about the fixed rest vertical [rad]
+    chassis_tilt_rad: float = math.radians(3.0)
     gate_prob: float | None = 0.9999  # chi-square gate probability (None: no gating)
     gate_max_rejects: int = 10  # after this many consecutive rejections of one kind the gate re-opens
     realign: bool = True  # wheel IMUs: after gate_max_rejects rejected GNSS fixes, re-align (see Tracker)
@@ -127,6 +136,7 @@ class TrackerConfig:
                "odometry_yaw_interval_s": self.odometry_yaw_interval_s,
                "odometry_yaw_white_rel_std": self.odometry_yaw_white_rel_std,
                "odometry_yaw_bias_time_s": self.odometry_yaw_bias_time_s,
+               "chassis_yaw_interval_s": self.chassis_yaw_interval_s,
                "wheel_scale_time_s": self.wheel_scale_time_s}
         for name, v in pos.items():
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
@@ -179,14 +189,18 @@ class TrackerConfig:
             if not all(isinstance(i, str) for i in ids) or len(set(ids)) != len(ids):
                 raise ValueError(f"TrackerConfig.wheel_speed_imus must be distinct IMU ids, got {ids!r}")
             object.__setattr__(self, "wheel_speed_imus", ids)
-        n_odo = self.odometry_yaw_interval_s * self.wheel_rate_hz
-        if not (round(n_odo) >= 1 and abs(n_odo - round(n_odo)) < 1e-6):
-            raise ValueError(f"TrackerConfig.odometry_yaw_interval_s must be a whole number (>= 1) of wheel "
-                             f"epochs (1 / wheel_rate_hz = {1.0 / self.wheel_rate_hz:g} s), "
-                             f"got {self.odometry_yaw_interval_s!r}")
-        if self.odometry_yaw not in (None, True, False):
-            raise ValueError(f"TrackerConfig.odometry_yaw must be None, True or False, "
-                             f"got {self.odometry_yaw!r}")
+        for name in ("odometry_yaw", "chassis_yaw"):
+            n_epochs = getattr(self, f"{name}_interval_s") * self.wheel_rate_hz
+            if not (round(n_epochs) >= 1 and abs(n_epochs - round(n_epochs)) < 1e-6):
+                raise ValueError(f"TrackerConfig.{name}_interval_s must be a whole number (>= 1) of wheel "
+                                 f"epochs (1 / wheel_rate_hz = {1.0 / self.wheel_rate_hz:g} s), "
+                                 f"got {getattr(self, f'{name}_interval_s')!r}")
+            if getattr(self, name) not in (None, True, False):
+                raise ValueError(f"TrackerConfig.{name} must be None, True or False, "
+                                 f"got {getattr(self, name)!r}")
+        if not (isinstance(self.chassis_tilt_rad, int | float) and 0 <= self.chassis_tilt_rad < math.pi / 4):
+            raise ValueError(f"TrackerConfig.chassis_tilt_rad must be in [0, pi/4) [rad], "
+                             f"got {self.chassis_tilt_rad!r}")
         if self.odometry_yaw_imus is not None:
             pair = tuple(self.odometry_yaw_imus)
             if len(pair) != 2 or not all(isinstance(i, str) for i in pair) or pair[0] == pair[1]:

@@ -47,7 +47,7 @@ import numpy as np
 from filters.config import TrackerConfig
 from filters.esekf import ESEKF
 from filters.measurements import ImuGeometry, Measurement, point_position, vehicle_yaw_jacobian
-from filters.odometry import rest_spin_speed
+from filters.odometry import rest_spin_speed, rest_up_and_bias
 from filters.wheel_scale import skid_steers
 from recordings.model import Recording
 
@@ -222,13 +222,8 @@ class GapBridge:
             elif spec.role == "chassis":
                 # up from the rest window's specific force where there is one (a body IMU's mount tilt
                 # is rarely known), else the mount's vehicle z; the rest bias removed as for the wheels
-                up = C.T @ np.array([0.0, 0.0, 1.0])
-                b = np.zeros(3)
-                if rest.sum() >= 10:
-                    f = f_s[rest].mean(axis=0)
-                    up = f / np.linalg.norm(f)
-                    if cfg.gyro_bias_from_rest:
-                        b = w_s[rest].mean(axis=0)
+                got = rest_up_and_bias(t, f_s, w_s, t_rest, cfg.align_s, cfg.gyro_bias_from_rest)
+                up, b = got or (C.T @ np.array([0.0, 0.0, 1.0]), np.zeros(3))
                 self.gyros.append(_Stream(spec.id, t, (w_s - b) @ up, max_dt))
         r = float(np.mean(radius)) if radius else 0.0
         arw, bias = cfg.noise.gyro_arw, cfg.rest_gyro_bias_std

@@ -49,7 +49,7 @@ from filters.history import HIST_FIELDS, Event, History, HistoryBuffer, record_e
 from filters.imu_gaps import ImuSamples, coast, gap_event, yaw_rate_before
 from filters.measurements import ImuGeometry, Measurement, gnss_position, gnss_std_table, nhc, wheel_speed
 from filters.mechanization import MechanizationSettings
-from filters.odometry import OdometryYaw
+from filters.odometry import HeadingIncrement, chassis_imu, end_intervals, heading_increments
 from filters.small import dcm1
 from filters.smoother_align import smooth_tracker
 from filters.smoother_store import SmootherStore, StoreSnapshot
@@ -129,9 +129,10 @@ class Tracker:
         self.others = other_wheels(recording, cfg, self.geom)
         self._oth: OtherStreams | None = None  # their speed tables, built at the first wheel epoch
         self._odo_pair = odometry_pair(recording, cfg, self.geom)
-        self._odo: OdometryYaw | None = None  # its tables, built at its first epoch
+        self._chassis = chassis_imu(recording, cfg, self.geom)  # the chassis heading increment's IMU
+        # the heading-increment sources (filters.odometry) and wheel epochs per interval, built at first use
+        self._odo: tuple[tuple[HeadingIncrement, int], ...] | None = None
         self._bridge: GapBridge | None = None  # the other streams over an IMU gap, built at the first gap
-        self._odo_every = round(cfg.odometry_yaw_interval_s * cfg.wheel_rate_hz)  # wheel epochs per interval
         self._nhc_vars = np.array([s**2 for s in cfg.nhc_std[: 2 if cfg.nhc_vertical else 1]])
         self._gate1 = chi2_gate(cfg.gate_prob, 1) if cfg.gate_prob is not None else math.inf
         self.displacements = wminet
@@ -178,7 +179,7 @@ class Tracker:
         state = self.__dict__.copy()
         state["recording"] = None
         state["_oth"] = None  # the other wheels' speed tables: rebuilt from the recording when needed
-        state["_odo"] = None  # the same for the odometry heading increment
+        state["_odo"] = None  # the same for the heading increments
         state["_bridge"] = None  # and for the IMU gap bridge
         state["_ev_lists"] = None  # rebuilt from the schedule arrays
         if not self.pushed:
@@ -475,6 +476,8 @@ class Tracker:
             br = self._bridge = self._bridge or GapBridge(self.recording, cfg, self.geom, float(imu.t[0]))
             if not (br.open(ekf) if ekf.t <= imu.t[last] else is_open(ekf)):
                 br = None
+            else:  # the bridge measures the gap with the same samples: no heading increment spans it
+                end_intervals(ekf)
         yaw_rate = None if br is None else br.mean_yaw_rate(ekf.t, t)
         if yaw_rate is None and self.geom.role == "wheel":
             k0 = int(np.searchsorted(imu.t, imu.t[last] - cfg.gap_yaw_rate_window_s))
@@ -550,9 +553,8 @@ class Tracker:
         elif kind == _K_WHEEL and not is_open(ekf):  # a bridged IMU gap: the bridge has the wheels
             if sw["wheel_speed"] or sw["nhc"]:
                 self._wheel_epoch(t, sw["wheel_speed"] or aligning, sw["nhc"] or aligning)
-                odo = sw["wheel_speed"] and self._odo_pair is not None and not aligning
-                if odo and i % self._odo_every == 0:
-                    self._odometry_epoch(t)
+                if sw["wheel_speed"] and not aligning and (self._odo_pair or self._chassis):
+                    self._increment_epoch(t, i)
             elif aligning:  # the aiding of the heading alignment alone: own wheel speed, then NHC
                 self._update(t, wheel_speed(ekf.x, self.geom, ekf.w_prev, self.cfg.wheel_speed_std))
                 std_v = self.cfg.nhc_std[1] if self.cfg.nhc_vertical else None
@@ -579,21 +581,20 @@ class Tracker:
         stacked_update(ekf, cfg, geom, o, self._nhc_vars, self._gate1, self._s.rejects, speed, constrain, t,
                        self.updates, self.events, self._drain_notes)
 
-    def _odometry_epoch(self, t: float) -> None:
-        """Close the open odometry interval (its heading-increment update) and open the next one."""
-        ekf, cfg = self.ekf, self.cfg
-        assert ekf is not None and self._odo_pair is not None
-        odo = self._odo
-        if odo is None:
-            odo = self._odo = OdometryYaw(
-                self.recording, self.geom, self._odo_pair, t_rest=float(self.imu.t[0]), align_s=cfg.align_s,
-                from_rest=cfg.gyro_bias_from_rest, gap_factor=cfg.imu_gap_factor, gyro_arw=cfg.noise.gyro_arw,
-                rest_bias_std=cfg.rest_gyro_bias_std, radius_rel_std=cfg.wheel_radius_rel_std,
-                white_rel_std=cfg.odometry_yaw_white_rel_std, bias_time_s=cfg.odometry_yaw_bias_time_s)
-        m = odo.close(ekf)
-        if m is not None:
-            self._update(t, m)
-        odo.open(ekf)
+    def _increment_epoch(self, t: float, i: int) -> None:
+        """At wheel epoch ``i``: each heading-increment source whose interval ends closes it (its update)
+        and opens the next one (:mod:`filters.odometry`; one clone per source, see docs/filter.md)."""
+        ekf = self.ekf
+        assert ekf is not None
+        if self._odo is None:
+            self._odo = heading_increments(self.recording, self.cfg, self.geom, self._odo_pair, self._chassis,
+                                           float(self.imu.t[0]), self.events)
+        for src, every in self._odo:
+            if i % every == 0:
+                m = src.close(ekf)
+                if m is not None:
+                    self._update(t, m)
+                src.open(ekf)
 
     def _update(self, t: float, m: Measurement, kind: str | None = None) -> UpdateRecord | None:
         """Gated update. After ``gate_max_rejects`` consecutive rejections of GNSS fixes a wheel-IMU

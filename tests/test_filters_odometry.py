@@ -106,7 +106,7 @@ def test_measurement_jacobian_matches_finite_differences(car_noisy):
     ekf = trk.ekf
     keys = [c.key for c in ekf.clones]
     assert CLONE_KEY in keys and BIAS_KEY in keys
-    odo = trk._odo
+    odo = trk._odo[0][0]
     m = odo.close(copy.deepcopy(ekf))
     assert m is not None and m.H.shape == (1, ekf.dim)
     J = fd_error_jacobian(ekf, lambda e: odo.close(e).h)[0]
