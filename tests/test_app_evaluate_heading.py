@@ -1,4 +1,5 @@
-"""``wekf evaluate --heading`` reaches the Tracker (issue 13 item 5: parsed but dropped since b7a3256)."""
+"""``wekf evaluate --heading`` reaches the Tracker (issue 13 item 5: parsed but dropped since b7a3256); so do
+``--[no-]chassis-yaw`` and ``--[no-]odometry-yaw``."""
 
 from __future__ import annotations
 
@@ -44,3 +45,18 @@ def test_heading_choice_reaches_the_tracker(monkeypatch: pytest.MonkeyPatch, arg
         with pytest.raises(_Built) as built:
             run_variant(Case(rec, None, "RL"), variant, cfg)  # type: ignore[arg-type]
         assert built.value.cfg.heading == heading
+
+
+@pytest.mark.parametrize(("argv", "chassis", "odometry"), [
+    ((), None, None), (("--no-chassis-yaw",), False, None),
+    (("--chassis-yaw", "--no-odometry-yaw"), True, False)])
+def test_heading_increment_switches_reach_the_tracker(monkeypatch: pytest.MonkeyPatch, argv: tuple[str, ...],
+                                                      chassis: bool | None, odometry: bool | None) -> None:
+    import filters.tracker
+
+    monkeypatch.setattr(filters.tracker, "Tracker", _StubTracker)
+    cfg = _eval_config(_args(*argv), GnssErrorModel())
+    rec = SimpleNamespace(name="r", truth=object())
+    with pytest.raises(_Built) as built:
+        run_variant(Case(rec, None, "RL"), "ekf-nhc", cfg)  # type: ignore[arg-type]
+    assert (built.value.cfg.chassis_yaw, built.value.cfg.odometry_yaw) == (chassis, odometry)
