@@ -48,8 +48,10 @@ def _cut(rec: Recording, imu_id: str = "RL") -> Recording:
 
 
 def _cfg(bridge: bool) -> TrackerConfig:
+    """The bridge against plain coasting; the chassis heading increment off in both (it would carry the
+    coasted heading across the gap: the bridge ends its interval, coasting does not)."""
     return TrackerConfig(imu_id="RL", heading="truth", wminet=False, wheel_speed=True, nhc=True,
-                         gap_bridge=bridge, gnss_outages=((GAP[0] - 2.0, GAP[1] + 2.0),))
+                         gap_bridge=bridge, gnss_outages=((GAP[0] - 2.0, GAP[1] + 2.0),), chassis_yaw=False)
 
 
 def _after_gap(rec: Recording, bridge: bool) -> dict:
