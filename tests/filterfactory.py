@@ -49,3 +49,17 @@ def fd_error_jacobian(ekf: Any, h_of: Callable[[Any], np.ndarray], eps: float = 
             hs.append(np.atleast_1d(np.asarray(h_of(e), dtype=float)))
         cols.append((hs[0] - hs[1]) / (2 * eps))
     return np.column_stack(cols)
+
+
+def checked_increment(trk: Any, src: Any, clone_key: str, bias_key: str) -> tuple[Any, Any, np.ndarray]:
+    """For a heading-increment source of a Tracker advanced into an open interval (both the clone and the
+    bias state present): close it on a copy of the filter and check its ``H`` (one row) against
+    :func:`fd_error_jacobian`. Returns the filter, the measurement and ``H``'s row."""
+    ekf = trk.ekf
+    keys = [c.key for c in ekf.clones]
+    assert clone_key in keys and bias_key in keys
+    m = src.close(copy.deepcopy(ekf))
+    assert m is not None and m.H.shape == (1, ekf.dim)
+    J = fd_error_jacobian(ekf, lambda e: src.close(e).h)[0]
+    np.testing.assert_allclose(m.H[0], J, atol=1e-6 * max(1.0, float(np.abs(J).max())))
+    return ekf, m, m.H[0]

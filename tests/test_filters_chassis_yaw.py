@@ -5,13 +5,12 @@ chassis stream, config validation, and its NIS/dof on a WID trial."""
 
 from __future__ import annotations
 
-import copy
 import math
 from dataclasses import replace
 
 import numpy as np
 import pytest
-from filterfactory import fd_error_jacobian
+from filterfactory import checked_increment
 
 from filters.consistency import nis_per_kind
 from filters.odometry import CHASSIS_BIAS_KEY, CHASSIS_CLONE_KEY, ChassisYaw
@@ -90,16 +89,11 @@ def test_increment_errors_are_covered_by_r_and_the_bias_state(robot_noisy):
 def test_measurement_jacobian_matches_finite_differences(robot_noisy):
     trk = Tracker(robot_noisy, _cfg(True))
     trk.advance_to(20.55)  # an interval opened at 20.0 is in flight
-    ekf = trk.ekf
-    keys = [c.key for c in ekf.clones]
-    assert CHASSIS_CLONE_KEY in keys and CHASSIS_BIAS_KEY in keys
     src = next(s for s, _ in trk._odo if isinstance(s, ChassisYaw))
-    m = src.close(copy.deepcopy(ekf))
-    assert m is not None and m.H.shape == (1, ekf.dim) and m.kind == "chassis_yaw"
-    J = fd_error_jacobian(ekf, lambda e: src.close(e).h)[0]
-    np.testing.assert_allclose(m.H[0], J, atol=1e-6 * max(1.0, float(np.abs(J).max())))
-    assert m.H[0, ekf.clone_index(CHASSIS_CLONE_KEY)[0]] == 1.0
-    assert m.H[0, ekf.clone_index(CHASSIS_BIAS_KEY)[0]] == pytest.approx(-0.55, abs=1e-6)  # minus T
+    ekf, m, H = checked_increment(trk, src, CHASSIS_CLONE_KEY, CHASSIS_BIAS_KEY)
+    assert m.kind == "chassis_yaw"
+    assert H[ekf.clone_index(CHASSIS_CLONE_KEY)[0]] == 1.0
+    assert H[ekf.clone_index(CHASSIS_BIAS_KEY)[0]] == pytest.approx(-0.55, abs=1e-6)  # minus T
 
 
 def _figure8_poor_gyro(seed: int):

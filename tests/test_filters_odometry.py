@@ -4,13 +4,12 @@ turning car whose heading it keeps, no update across a gap, snapshot / restore w
 
 from __future__ import annotations
 
-import copy
 import math
 from dataclasses import replace
 
 import numpy as np
 import pytest
-from filterfactory import fd_error_jacobian
+from filterfactory import checked_increment
 
 from filters.odometry import BIAS_KEY, CLONE_KEY, OdometryYaw, default_pair
 from filters.state import ImuNoise
@@ -103,16 +102,9 @@ def test_increment_is_the_true_heading_change_on_an_ideal_car(car_ideal):
 def test_measurement_jacobian_matches_finite_differences(car_noisy):
     trk = Tracker(car_noisy, _cfg(True))
     trk.advance_to(20.55)  # an interval opened at 20.0 is in flight
-    ekf = trk.ekf
-    keys = [c.key for c in ekf.clones]
-    assert CLONE_KEY in keys and BIAS_KEY in keys
-    odo = trk._odo[0][0]
-    m = odo.close(copy.deepcopy(ekf))
-    assert m is not None and m.H.shape == (1, ekf.dim)
-    J = fd_error_jacobian(ekf, lambda e: odo.close(e).h)[0]
-    np.testing.assert_allclose(m.H[0], J, atol=1e-6 * max(1.0, float(np.abs(J).max())))
-    assert m.H[0, ekf.clone_index(CLONE_KEY)[0]] == 1.0  # the clone
-    assert m.H[0, ekf.clone_index(BIAS_KEY)[0]] < -1.0  # minus the distance (6 m/s) on the bias
+    ekf, _, H = checked_increment(trk, trk._odo[0][0], CLONE_KEY, BIAS_KEY)
+    assert H[ekf.clone_index(CLONE_KEY)[0]] == 1.0  # the clone
+    assert H[ekf.clone_index(BIAS_KEY)[0]] < -1.0  # minus the distance (6 m/s) on the bias
 
 
 def _yaw_rms(trk: Tracker, t0: float) -> float:
