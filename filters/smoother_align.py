@@ -20,7 +20,7 @@ sigma if larger: the hindsight heading serves as the linearization point and the
 from the fixes once (with a 30 deg prior and a 1-3 deg fit the prior adds ~1 % to the heading
 information). Why a second pass rather than linking the first pass's aligning segment (rotating its
 stored rows by the fit's ``R3``, ``T``): that segment had no GNSS update and the alignment replaces
-P (position from one fix, heading from the fit, correlations zeroed), which is no Kalman step from the
+P (with the rigid fit's covariance, ``heading.aligned_covariance``), which is no Kalman step from the
 segment's last epoch, so no RTS gain links across it; a segment linked by hand would be the rigid fit
 of the dead-reckoned path again (what the filtered ``aligning`` rows already show), not a smoother.
 Cost: the second pass runs only to the first pass's first epoch after the alignment and is spliced
