@@ -73,6 +73,12 @@ class TrackerConfig:
     # the body's tilt against its rest-window attitude (road grade, roll in turns, pitch in braking): the
     # error of integrating about the fixed rest vertical [rad]
     chassis_tilt_rad: float = math.radians(3.0)
+    # zero-velocity update (filters.standstill): while every wheel IMU turns slower than zupt_speed_mps on
+    # average over a wheel interval the vehicle stands and its IMU's velocity is zero to zupt_std per axis
+    # (engine idle vibration, a creep below the threshold). None: on with wheel speed for a wheel filter IMU
+    zupt: bool | None = None
+    zupt_speed_mps: float = 0.02
+    zupt_std: float = 0.02
     gate_prob: float | None = 0.9999  # chi-square gate probability (None: no gating)
     gate_max_rejects: int = 10  # after this many consecutive rejections of one kind the gate re-opens
     realign: bool = True  # wheel IMUs: after gate_max_rejects rejected GNSS fixes, re-align (see Tracker)
@@ -137,7 +143,8 @@ class TrackerConfig:
                "odometry_yaw_white_rel_std": self.odometry_yaw_white_rel_std,
                "odometry_yaw_bias_time_s": self.odometry_yaw_bias_time_s,
                "chassis_yaw_interval_s": self.chassis_yaw_interval_s,
-               "wheel_scale_time_s": self.wheel_scale_time_s}
+               "wheel_scale_time_s": self.wheel_scale_time_s, "zupt_speed_mps": self.zupt_speed_mps,
+               "zupt_std": self.zupt_std}
         for name, v in pos.items():
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ValueError(f"TrackerConfig.{name} must be a finite number > 0, got {v!r}")
@@ -198,6 +205,8 @@ class TrackerConfig:
             if getattr(self, name) not in (None, True, False):
                 raise ValueError(f"TrackerConfig.{name} must be None, True or False, "
                                  f"got {getattr(self, name)!r}")
+        if self.zupt not in (None, True, False):
+            raise ValueError(f"TrackerConfig.zupt must be None, True or False, got {self.zupt!r}")
         if not (isinstance(self.chassis_tilt_rad, int | float) and 0 <= self.chassis_tilt_rad < math.pi / 4):
             raise ValueError(f"TrackerConfig.chassis_tilt_rad must be in [0, pi/4) [rad], "
                              f"got {self.chassis_tilt_rad!r}")

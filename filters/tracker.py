@@ -53,6 +53,7 @@ from filters.odometry import HeadingIncrement, chassis_imu, end_intervals, headi
 from filters.small import dcm1
 from filters.smoother_align import smooth_tracker
 from filters.smoother_store import SmootherStore, StoreSnapshot
+from filters.standstill import StandstillTest, zero_velocity
 from filters.state import NominalState
 from filters.wheel_epoch import OtherStreams, odometry_pair, other_streams, other_wheels, stacked_update
 from filters.wheel_scale import skid_steers
@@ -116,8 +117,8 @@ class Tracker:
             raise ValueError(f"recording {recording.name!r} has no IMU stream {cfg.imu_id!r} "
                              f"(has {sorted(recording.imus)})")
         self.geom = ImuGeometry.from_platform(recording.platform, cfg.imu_id)
-        if (cfg.wheel_speed or cfg.nhc) and self.geom.role != "wheel":
-            raise ValueError("wheel_speed / nhc need a wheel-mounted IMU")
+        if (cfg.wheel_speed or cfg.nhc or cfg.zupt) and self.geom.role != "wheel":
+            raise ValueError("wheel_speed / nhc / zupt need a wheel-mounted IMU")
         if cfg.heading == "gnss" and self.geom.role != "wheel":
             raise ValueError("heading='gnss' aligns with wheel speed + NHC: it needs a wheel IMU "
                              "(use heading='given' or 'truth' for a chassis IMU)")
@@ -148,6 +149,8 @@ class Tracker:
         self.settings = MechanizationSettings(cfg.gravity, omega, spin_axis_b=spin, samples=cfg.imu_samples)
         self.ekf: ESEKF | None = None
         self.heading = HeadingAligner(cfg, self.geom, wheel_geometries(recording.platform, cfg.imu_id))
+        self._still = (StandstillTest.build(recording, self.heading.others, cfg.zupt_speed_mps)
+                       if cfg.zupt is not False and self.geom.role == "wheel" else None)  # filters.standstill
         self._s = TrackerState(t=-math.inf, switches={
             "gnss": cfg.gnss, "wminet": cfg.wminet, "gnss_r_scale": cfg.gnss_r_scale,
             "wminet_r_scale": cfg.wminet_r_scale, "gnss_outage": False,
@@ -160,7 +163,7 @@ class Tracker:
         self._gnss_std_tab: np.ndarray | None = None  # see _gnss_std
         self.updates: list[UpdateRecord] = []
         self.events: list[Event] = []
-        self._wheel_scheduled = bool(cfg.wheel_speed or cfg.nhc or cfg.heading == "gnss")
+        self._wheel_scheduled = bool(cfg.wheel_speed or cfg.nhc or cfg.zupt or cfg.heading == "gnss")
         self._horizon = -math.inf
         self._ev_t = np.zeros(0)
         self._ev_lists: tuple[list[float], list[int], list[int]] | None = None
@@ -559,6 +562,10 @@ class Tracker:
                 self._update(t, wheel_speed(ekf.x, self.geom, ekf.w_prev, self.cfg.wheel_speed_std))
                 std_v = self.cfg.nhc_std[1] if self.cfg.nhc_vertical else None
                 self._update(t, nhc(ekf.x, self.geom, ekf.w_prev, self.cfg.nhc_std[0], std_v))
+            on = self._still is not None and (sw["wheel_speed"] or aligning or self.cfg.zupt)
+            if on and self._still.still(self.geom, ekf.w_prev, self.imu.t, self.imu.w,
+                                        t - 1.0 / self.cfg.wheel_rate_hz, t):
+                self._update(t, zero_velocity(ekf.x, self.cfg.zupt_std))
         elif kind == _K_WM_START and not aligning:
             assert self._windows is not None
             self._windows.start(ekf, t, i, sw["wminet"] and sw["wminet_mode"] == "relative")

@@ -24,6 +24,7 @@ from filters.measurements import (
     wminet_position_vehicle,
 )
 from filters.metrics import mean_chi2_bounds, nees, nis_fraction_inside, prmse, tde, trajectory_length
+from filters.standstill import zero_velocity
 from filters.state import NominalState, inject
 from recordings.conventions import dcm_to_quat, quat_normalize, quat_to_dcm, wheel_dcm, yaw_to_dcm
 from recordings.platforms import rosbot_xl, wid_car
@@ -68,6 +69,7 @@ def test_measurement_jacobians_match_finite_differences(rng, gi):
         "centre_xy": lambda s: wheel_centre_xy(s, geom),
         "nhc": lambda s: nhc(s, geom, w_raw, 0.1, 0.1),
         "nhc_lateral": lambda s: nhc(s, geom, w_raw, 0.1),
+        "zupt": lambda s: zero_velocity(s, 0.02),
     }
     if geom.role == "wheel":
         models["wheel_speed"] = lambda s: wheel_speed(s, geom, w_raw, 0.1)

@@ -12,7 +12,7 @@ from app.evaluate import regnss
 from app.presets import PRESETS
 from filters.config import TrackerConfig
 from filters.metrics import interp_positions
-from filters.nees_tuning import fit_nees_inflation, mean_nees_h
+from filters.nees_tuning import choose_step, fit_nees_inflation, mean_nees_h
 from filters.tracker import Tracker
 from recordings.gnss_model import GNSS_DEGRADED_WID
 from recordings.simulate import SimConfig, simulate
@@ -73,11 +73,11 @@ def test_wid_nhc_fitted_on_other_trials_makes_trial02_rr_consistent(wid_root) ->
 
     base = PRESETS["ekf-nhc"].tracker_config("RR")
     fit = fit_nees_inflation([rec("trial04", 1), rec("trial08", 1)], base)
-    # the target (2.2) reached, or the floor of the statistic (the method's fallback: since the heading
-    # alignment's covariance is the fit's, session 7, the floor on 04/08 RR is 2.38 at 16-64x)
+    # the target (2.2) reached, or the knee of the statistic (the method's fallback: since the heading
+    # alignment's covariance is the fit's, session 7, the floor on 04/08 RR is ~2.4 at 16-64x)
     i = round(math.log2(fit.factor))
-    assert fit.factor >= 4.0 and (fit.trace[-1] <= 2.2 or fit.trace[i] <= 1.05 * min(fit.trace)), (
-        fit.factor, fit.trace)
+    knee = len(fit.trace) == i + 2 and fit.trace[i] - fit.trace[i + 1] < 0.02 * fit.trace[i]
+    assert fit.factor >= 4.0 and (fit.trace[-1] <= 2.2 or knee), (fit.factor, fit.trace)
     test = rec("trial02", 0)
     before, after = mean_nees_h(test, base), mean_nees_h(test, fit.config)
     assert before > 6.0 and 1.0 <= after <= 4.0, (before, after)
@@ -91,3 +91,29 @@ def test_wid_nhc_fitted_on_other_trials_makes_trial02_rr_consistent(wid_root) ->
         return float(np.sqrt(np.nanmean(np.sum(e**2, axis=1))))
 
     assert late_rms(fit.config) < 0.85 * late_rms(base)
+
+
+# the statistic per doubling of the NHC's R variance on the WID fold testing 08 (training 02 / 04 / 06,
+# filter IMU RL), with and without the zero-velocity update (2026-12-17): nearly the same curve
+WID_FOLD08_ZUPT = [8.622, 8.247, 7.679, 6.858, 5.849, 4.732, 3.811, 3.192, 2.803, 2.605, 2.532, 2.520, 2.505,
+                   2.484, 2.446, 2.409, 2.383]
+WID_FOLD08_NO_ZUPT = [8.609, 8.219, 7.630, 6.794, 5.769, 4.665, 3.796, 3.175, 2.786, 2.589, 2.519, 2.514,
+                      2.521, 2.516, 2.507, 2.588, 3.269]
+
+
+def _walk(trace: list[float], target: float = 2.2, knee: float = 0.02) -> int | None:
+    for n in range(1, len(trace) + 1):
+        i = choose_step(trace[:n], target, knee)
+        if i is not None:
+            return i
+    return None
+
+
+def test_the_knee_reads_only_the_curve_around_it() -> None:
+    """Two nearly equal curves give the same factor (the earlier "within 5 % of the lowest seen" rule
+    gave 8192x and 512x: it depended on where the tail of the range ended)."""
+    assert _walk(WID_FOLD08_ZUPT) == _walk(WID_FOLD08_NO_ZUPT) == 10
+    assert _walk(WID_FOLD08_ZUPT[:11] + [9.0]) == 10  # a rise right after: the same knee
+    assert _walk([5.0, 3.0, 2.1, 1.0]) == 2  # the first consistent factor, not the lowest statistic
+    assert _walk([5.0, 4.0, 3.5]) is None  # still falling fast when the range ends: the caller takes the last
+    assert choose_step([3.0], 2.2, 0.02) is None and choose_step([2.0], 2.2, 0.02) == 0

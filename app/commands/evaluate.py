@@ -133,10 +133,12 @@ def add_parser(sub: Any, name: str, help: str) -> argparse.ArgumentParser:
         "once the vehicle drives) or truth (oracle: the truth yaw at the filter start, for experiments)",
     )
     for name, what in (("odometry-yaw", "the rear wheel pair's odometry heading increment"),
-                       ("chassis-yaw", "the chassis gyro's heading increment")):
+                       ("chassis-yaw", "the chassis gyro's heading increment"),
+                       ("zupt", "the zero-velocity update while every wheel stands")):
         p.add_argument(f"--{name}", action=argparse.BooleanOptionalAction, default=None,
                        help=f"force {what} on / off in every filter (default: the TrackerConfig default, on "
-                            f"with wheel speed where the recording has the sensors; filters.odometry)")
+                            f"with wheel speed where the recording has the sensors; filters.odometry, "
+                            f"filters.standstill)")
     p.add_argument("--seeds", type=int, default=5, help="Monte Carlo GNSS-noise seeds (5)")
     p.add_argument("--val-seeds", type=int, default=1, help="GNSS-noise seeds per validation recording (1)")
     p.add_argument(
@@ -180,7 +182,7 @@ def _eval_config(args: argparse.Namespace, gnss: Any, **over: Any) -> Any:
         r_scales=args.r_scales,
         outage_lengths=args.outages,
         outage_positions=args.outage_positions,
-        tracker_options={"heading": args.heading, **{k: v for k in ("odometry_yaw", "chassis_yaw")
+        tracker_options={"heading": args.heading, **{k: v for k in ("odometry_yaw", "chassis_yaw", "zupt")
                                                      if (v := getattr(args, k, None)) is not None}},
         fit_noise=fit_noise_on(args),
     )
