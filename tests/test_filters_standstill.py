@@ -30,11 +30,12 @@ IMUS = ("RL", "RR", "FL", "FR")
 
 
 def _recording(seed: int):
-    traj = TrajectorySpec((Segment("stop", REST_S), Segment("weave", DRIVE1_S, speed=5.0, amplitude=1.5, period=8.0),
+    traj = TrajectorySpec((Segment("stop", REST_S),
+                           Segment("weave", DRIVE1_S, speed=5.0, amplitude=1.5, period=8.0),
                            Segment("stop", STOP_S), Segment("straight", DRIVE2_S, speed=4.0)), yaw0=0.4)
-    return simulate(SimConfig(platform=wid_car(), trajectory=traj, duration=REST_S + DRIVE1_S + STOP_S + DRIVE2_S,
-                              seed=seed, imu_ids=IMUS, gnss=GNSS, kinematics="ackermann",
-                              name=f"stop-seed{seed}"))
+    duration = REST_S + DRIVE1_S + STOP_S + DRIVE2_S
+    return simulate(SimConfig(platform=wid_car(), trajectory=traj, duration=duration, seed=seed,
+                              imu_ids=IMUS, gnss=GNSS, kinematics="ackermann", name=f"stop-seed{seed}"))
 
 
 def _config(zupt: bool | None) -> TrackerConfig:
