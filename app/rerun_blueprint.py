@@ -112,7 +112,8 @@ def plot_axis(recording: Recording, trailing_s: float | None) -> Any:
 
 def blueprint(recording: Recording, runs: tuple[str, ...], live: bool = False,
               live_window_s: float = 20.0, live_history_s: float | None = 120.0,
-              extra_paths: tuple[tuple[str, ...], tuple[str, ...]] = ((), ())) -> Any:
+              extra_paths: tuple[tuple[str, ...], tuple[str, ...]] = ((), ()),
+              live_imu_behind_events: bool = True) -> Any:
     """The default layout: top-down view (and map, as a tab) left; errors, NIS, IMU tabs, events right.
 
     ``live`` (``wekf serve``): the time panel follows the newest data (a viewer opened mid-session
@@ -125,6 +126,9 @@ def blueprint(recording: Recording, runs: tuple[str, ...], live: bool = False,
     per second (see :class:`RerunLogger`) until it falls behind for good. The ``.rrd`` of
     ``wekf replay`` shows the whole history. ``extra_paths``: further (latest-at world entities, map
     tracks), e.g. the smoothed ones (:func:`app.smooth_log.smoothed_blueprint_paths`).
+    ``live_imu_behind_events`` (live only): the IMU plots are tabs behind the events view (the active
+    tab) rather than a row of their own: each view on screen costs such a viewer a share of every frame
+    (docs/rerun-layout.md "Live layout"). A file keeps the IMU plots on screen.
     """
     import rerun.blueprint as rrb
 
@@ -181,6 +185,14 @@ def blueprint(recording: Recording, runs: tuple[str, ...], live: bool = False,
     kinds = ("gnss", "wminet", "wminet_rel")
     nis_contents = [f"+ /{run_nis(r, k)}" for r in runs for k in kinds]
     nis_contents += [f"+ /{run_nis_bound(runs[0], k)}" for k in kinds] if runs else []
+    events = rrb.TextLogView(origin=EVENTS, name="events")
+    if live and live_imu_behind_events:
+        # the IMU plots as tabs behind the events: a view not on screen costs a software-rendered
+        # viewer nothing per frame (docs/rerun-layout.md "Live layout")
+        lower = [rrb.Tabs(events, *imu_views, name="events / wheel IMUs", active_tab=0)]
+    else:
+        lower = [rrb.Tabs(*imu_views, name="wheel IMUs") if imu_views else rrb.TextLogView(origin=EVENTS),
+                 events]
     right = rrb.Vertical(
         rrb.TimeSeriesView(origin="errors", name="horizontal position error vs GT [m]", plot_legend=corner,
                            axis_y=rrb.ScalarAxis(range=(0.0, error_axis_m(recording)), zoom_lock=False),
@@ -188,8 +200,7 @@ def blueprint(recording: Recording, runs: tuple[str, ...], live: bool = False,
         rrb.TimeSeriesView(origin="nis", name="NIS of GNSS / WMINet updates, χ² 95% bound",
                            contents=nis_contents, plot_legend=corner,
                            axis_y=rrb.ScalarAxis(range=(0.0, NIS_AXIS_MAX), zoom_lock=False), **plot_range),
-        rrb.Tabs(*imu_views, name="wheel IMUs") if imu_views else rrb.TextLogView(origin=EVENTS),
-        rrb.TextLogView(origin=EVENTS, name="events"),
+        *lower,
     )
     return rrb.Blueprint(
         rrb.Horizontal(left_view, right, column_shares=[3, 2]),

@@ -16,8 +16,7 @@ def test_live_blueprint_follows_and_scrolls_the_imu_plots():
     rec = default_recording()
 
     def imu_views(bp):
-        tabs = bp.root_container.contents[1].contents[2]  # right column: errors, NIS, IMU tabs, events
-        return [v for tab in tabs.contents for v in tab.contents]
+        return [v for tab in imu_tabs(bp) for v in tab.contents]
 
     live = B.blueprint(rec, ("ekf", "wekf"), live=True)
     assert str(live.time_panel.play_state).lower().endswith("following")
@@ -69,6 +68,39 @@ def test_blueprint_plot_legends_and_error_axis():
             assert prop(view, "PlotLegend", "visible") == [False]
 
 
+def imu_tabs(bp):
+    """The IMU tabs (one vertical container of two plots per IMU) of a blueprint: in a file, the right
+    column is errors, NIS, IMU tabs, events; live, errors, NIS, and one tab container whose first tab is
+    the events view."""
+    import rerun.blueprint as rrb
+
+    tabs = bp.root_container.contents[1].contents[2]
+    return [t for t in tabs.contents if not isinstance(t, rrb.TextLogView)]
+
+
+def test_live_imu_plots_are_tabs_behind_the_events():
+    """Live, the IMU plots are not on screen by default: the events view is the active tab of the lower
+    right container and every IMU's plots are further tabs of it (four views drawn per frame instead of
+    six); a file, and live_imu_behind_events=False, keep the IMU tabs and the events view apart."""
+    import rerun.blueprint as rrb
+
+    from recordings.default import default_recording
+
+    rec = default_recording()
+    live = B.blueprint(rec, ("ekf", "wekf"), live=True)
+    right = live.root_container.contents[1].contents
+    assert [type(v).__name__ for v in right] == ["TimeSeriesView", "TimeSeriesView", "Tabs"]
+    lower = right[2]
+    assert isinstance(lower.contents[0], rrb.TextLogView) and lower.active_tab == 0
+    assert [t.name for t in lower.contents[1:]] == [f"IMU {i}" for i in rec.imus]
+    for bp in (B.blueprint(rec, ("ekf", "wekf")),
+               B.blueprint(rec, ("ekf", "wekf"), live=True, live_imu_behind_events=False)):
+        right = bp.root_container.contents[1].contents
+        assert [type(v).__name__ for v in right] == ["TimeSeriesView", "TimeSeriesView", "Tabs",
+                                                     "TextLogView"]
+        assert [t.name for t in right[2].contents] == [f"IMU {i}" for i in rec.imus]
+
+
 def test_every_plot_view_carries_a_time_axis_range():
     """No plot takes its time axis from the data (before Play a live viewer holds only the first instant):
     live, the IMU plots span the last 20 s up to the cursor and the error / NIS plots the last 120 s (from
@@ -79,7 +111,7 @@ def test_every_plot_view_carries_a_time_axis_range():
 
     def plots(bp):
         right = bp.root_container.contents[1].contents
-        return right[:2], [v for tab in right[2].contents for v in tab.contents]
+        return right[:2], [v for tab in imu_tabs(bp) for v in tab.contents]
 
     def axis(view):
         rng = view.properties["TimeAxis"].view_range.as_arrow_array()
@@ -168,3 +200,62 @@ def test_the_served_blueprint_read_back_bounds_every_live_time_range(tmp_path):
     assert all(s is not None and -history <= s <= 0.0 for s in live), live
     assert sorted(set(live)) == [-history, -20.0]
     assert None in starts["file"]  # a file shows everything up to the cursor
+
+
+def views_on_screen(path):
+    """The views a viewer draws by default with the blueprint in ``path`` (an ``.rbl``, or an ``.rrd``
+    holding a blueprint), read back from its chunks: (view class, origin) of every view reached from the
+    viewport's root container, entering only the active tab of a tab container (its first without an
+    ``active_tab``)."""
+    import uuid
+
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(path)
+    rows: dict[str, dict] = {}
+    for store in reader.blueprints():
+        for ch in reader.stream(store=store):
+            batch = ch.to_record_batch()
+            row = rows.setdefault(ch.entity_path.lstrip("/"), {})
+            for name in batch.schema.names:
+                if ":" in name:
+                    values = batch.column(name).to_pylist()
+                    row[name.split(":", 1)[1]] = values[-1]  # the latest row: a list
+    # the viewport's root container id: the 16 bytes of a UUID
+    root = f"container/{uuid.UUID(bytes=bytes(rows['viewport']['root_container'][0]))}"
+    tabs_kind = 1  # ContainerKind: 1 tabs, 2 horizontal, 3 vertical, 4 grid
+    drawn = []
+
+    def walk(path: str) -> None:
+        row = rows[path]
+        if path.startswith("view/"):
+            drawn.append((row["class_identifier"][0], row["space_origin"][0]))
+            return
+        contents = row.get("contents") or []
+        if row["container_kind"] == [tabs_kind] and contents:
+            contents = (row.get("active_tab") or contents)[:1]
+        for child in contents:
+            walk(child)
+
+    walk(root)
+    return drawn
+
+
+def test_the_live_blueprint_read_back_draws_four_views_the_file_six(tmp_path):
+    """Saved and read back: live, a viewer draws the top-down view, the error and NIS plots and the
+    events (4 views: no IMU plot on screen); the file's blueprint keeps the first IMU's two plots on
+    screen (6 views)."""
+    from recordings.default import default_recording
+
+    rec = default_recording()
+    drawn = {}
+    for name, kw in (("live", {"live": True, "live_history_s": 60.0}), ("file", {})):
+        path = tmp_path / f"{name}.rbl"
+        B.blueprint(rec, ("ekf", "wekf"), **kw).save("wekf", str(path))
+        drawn[name] = views_on_screen(path)
+    assert drawn["live"] == [("3D", "world"), ("TimeSeries", "errors"), ("TimeSeries", "nis"),
+                             ("TextLog", "events")]
+    first = rec.imus[0] if isinstance(rec.imus, (list, tuple)) else next(iter(rec.imus))
+    assert drawn["file"] == [("3D", "world"), ("TimeSeries", "errors"), ("TimeSeries", "nis"),
+                             ("TimeSeries", f"imu/{first}/acc"), ("TimeSeries", f"imu/{first}/gyro"),
+                             ("TextLog", "events")]

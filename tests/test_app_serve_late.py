@@ -67,3 +67,8 @@ def test_a_late_client_gets_only_the_recent_window(tmp_path):
     # what any viewer needs to show it: the layout and the series styles
     assert blueprint >= 1
     assert {"/errors/ekf", "/world"} <= static, static
+    # the blueprint as served, read back from the stream: four views on screen, no IMU plot among them
+    from test_app_rerun_blueprint import views_on_screen
+
+    assert views_on_screen(late) == [("3D", "world"), ("TimeSeries", "errors"), ("TimeSeries", "nis"),
+                                     ("TextLog", "events")]
