@@ -36,6 +36,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
+import re
 import shutil
 import statistics
 import subprocess
@@ -262,9 +263,11 @@ def holds_until(page: Any, t: float, timeout_s: float) -> bool:
     return False
 
 
-def gpu_cpu_s(profile: Path) -> float:
-    """CPU seconds (user + system) used so far by the GPU process of the Chromium whose profile is
-    ``profile`` (other jobs on the machine may run their own Chromium)."""
+def chromium_cpu_s(profile: Path) -> tuple[float, float]:
+    """CPU seconds (user + system) used so far by the renderer processes (the pages: the wasm viewer's
+    main thread) and by the GPU process (SwiftShader) of the Chromium whose profile is ``profile``
+    (other jobs on the machine may run their own Chromium). CPU time, unlike a frame's wall time, does
+    not grow when other jobs take the cores."""
     tick = os.sysconf("SC_CLK_TCK")
     procs: dict[int, tuple[int, bytes, list[str]]] = {}
     for p in Path("/proc").iterdir():
@@ -273,26 +276,32 @@ def gpu_cpu_s(profile: Path) -> float:
                 f = (p / "stat").read_text().rsplit(")", 1)[1].split()
                 procs[int(p.name)] = (int(f[1]), (p / "cmdline").read_bytes(), f)
     browsers = {pid for pid, (_, cmd, _) in procs.items() if str(profile).encode() in cmd}
-    return sum((int(f[11]) + int(f[12])) / tick for ppid, cmd, f in procs.values()
-               if ppid in browsers and b"--type=gpu-process" in cmd)
+
+    def cpu(kind: bytes) -> float:
+        return sum((int(f[11]) + int(f[12])) / tick for ppid, cmd, f in procs.values()
+                   if ppid in browsers and b"--type=" + kind in cmd)
+
+    return cpu(b"renderer"), cpu(b"gpu-process")
 
 
 def measure(page: Any, seconds: float, profile: Path) -> dict[str, float]:
-    t0, g0, l0 = time.time(), gpu_cpu_s(profile), os.getloadavg()[0]
+    t0, (r0, g0), l0 = time.time(), chromium_cpu_s(profile), os.getloadavg()[0]
     page.wait_for_timeout(1000 * seconds)
-    t1, g1, l1 = time.time(), gpu_cpu_s(profile), os.getloadavg()[0]
+    t1, (r1, g1), l1 = time.time(), chromium_cpu_s(profile), os.getloadavg()[0]
     origin, tasks = page.evaluate(TASKS_READ_JS)
     sel = [(origin / 1e3 + a / 1e3, d / 1e3) for a, d in tasks if t0 <= origin / 1e3 + a / 1e3 <= t1]
     dur = [d for _, d in sel]
     n = max(1, len(sel))
     return {"n": len(sel), "median": statistics.median(dur) if dur else float("nan"),
             "p95": pct(dur, 0.95), "per10": 10 * len(sel) / (t1 - t0), "busy": sum(dur) / (t1 - t0),
-            "gpu_per_frame": (g1 - g0) / n, "gpu_share": (g1 - g0) / (t1 - t0), "load0": l0, "load1": l1}
+            "renderer_per_frame": (r1 - r0) / n, "gpu_per_frame": (g1 - g0) / n,
+            "gpu_share": (g1 - g0) / (t1 - t0), "load0": l0, "load1": l1}
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--variants", default="live,live", help="comma-separated variant names, run in order")
+    ap.add_argument("--variants", default="live,live",
+                    help="comma-separated variant names, run in order; NAME@WxH: at that page size")
     ap.add_argument("--measure", type=float, default=60.0, help="seconds measured per variant (60)")
     ap.add_argument("--warmup", type=float, default=15.0, help="seconds after loading, not measured (15)")
     ap.add_argument("--viewport", default="1280x720", help="viewer page WxH in CSS px (1280x720)")
@@ -314,9 +323,11 @@ def main() -> int:
     t_hi = args.duration - 1.0  # the viewer holds the capture (nearly) to its end
     table = variants(rec, runs)
     names = [v for v in args.variants.split(",") if v]
-    unknown = [v for v in names if v not in table]
+    unknown = [v for v in names if v.split("@", 1)[0] not in table
+               or ("@" in v and not re.fullmatch(r"\d+x\d+", v.split("@", 1)[1].lower()))]
     if unknown:
-        print(f"--variants: unknown {unknown}; known: {', '.join(table)}", file=sys.stderr)
+        print(f"--variants: unknown {unknown}; known: {', '.join(table)} (NAME@WxH for a page size)",
+              file=sys.stderr)
         return 2
     rows = []
     tmp = Path(tempfile.mkdtemp(prefix="wekf-frames-"))
@@ -327,8 +338,9 @@ def main() -> int:
                                                         viewport={"width": width, "height": height})
         context.add_init_script(TASKS_JS)
         for name in names:
-            rbl = tmp / f"{name}.rbl"
-            table[name]().save("wekf", str(rbl))
+            rbl = tmp / f"{name.replace('@', '-')}.rbl"
+            base, _, size = name.partition("@")
+            table[base]().save("wekf", str(rbl))
             gport, wport = free_port("127.0.0.1", 0), free_port("127.0.0.1", 0)
             proc = subprocess.Popen([rerun_binary(), "--serve-web", "--bind", "127.0.0.1",
                                      "--port", str(gport), "--web-viewer-port", str(wport),
@@ -341,6 +353,9 @@ def main() -> int:
                     print(f"{name}: the rerun child did not start")
                     continue
                 page = context.new_page()
+                if size:
+                    w, h = (int(v) for v in size.lower().split("x"))
+                    page.set_viewport_size({"width": w, "height": h})
                 url = f"http://127.0.0.1:{wport}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{gport}%2Fproxy"
                 t_open = time.time()
                 page.goto(url)
@@ -362,8 +377,9 @@ def main() -> int:
                 rows.append((name, loaded, row))
                 print(f"{name:<18} frames {row['n']:3d}: median {row['median']:.2f} s p95 "
                       f"{row['p95']:.2f} s, {row['per10']:.1f} per 10 s, main thread busy "
-                      f"{100 * row['busy']:.0f} %, GPU process {row['gpu_per_frame']:.2f} s CPU per frame "
-                      f"({100 * row['gpu_share']:.0f} % of a core); "
+                      f"{100 * row['busy']:.0f} %; CPU per frame: pages {row['renderer_per_frame']:.2f} s, "
+                      f"GPU process {row['gpu_per_frame']:.2f} s ({100 * row['gpu_share']:.0f} % of a "
+                      f"core); "
                       f"load {row['load0']:.1f} -> {row['load1']:.1f}", flush=True)
             finally:
                 stop_process_group(proc)
