@@ -12,12 +12,14 @@ error the state absorbs; the truth of the training recordings can.
 Method: run the filter on the training recordings (which carry truth: RTK on the WID car) and scale the
 R variance of the chosen kinds (default NHC) by ``step^i`` (i = 0 .. ``max_steps``), the first that makes
 the horizontal NEES consistent: the median over the recordings of each one's mean horizontal NEES after
-the estimates begin <= ``2 (1 + tol)`` (2 dof); if no factor gets there, the knee of the curve: the first
-factor past which one more doubling lowers the statistic by less than ``knee`` (2 %) of it. On the WID
-folds the statistic falls from ~8.6 to ~2.5 by 1024x and then creeps down or up by tenths over the next
-64x (the NHC as good as off); an earlier rule, "the smallest factor within 5 % of the lowest statistic
-seen", depended on how that tail ended and moved the factor 16x between two nearly equal curves
-(docs/filter.md, "Zero-velocity update"). The knee reads only the curve around it. The median, so that
+the estimates begin <= ``2 (1 + tol)`` (2 dof); if no factor gets there, the smallest factor whose
+statistic is within the target's own tolerance (``tol`` x target, 0.22) of the lowest one the scan reached (it
+scans until the statistic rises past ``rise`` x its minimum, or to the end of the range). On the WID
+folds the statistic falls from ~7-9 to ~2.4-2.5 by 512-1024x, then creeps down or up by hundredths over
+the next 64x (the NHC as good as off). Two earlier rules read that flat tail wrongly (docs/filter.md,
+"Zero-velocity update"): "the smallest factor within 5 % of the lowest statistic" moved fold 08's factor
+512x -> 8192x between two curves equal to 0.02, and a knee rule ("the first factor whose next doubling
+buys < 2 %") stopped at 1x on a curve whose first doubling bought 1.5 %. The median, so that
 one training recording with a poor truth (WID trial 06's RTK has metre-level jumps) does not drive the
 fit. Inflation only: a filter already consistent keeps its R. The result is the white-noise equivalent of
 the persistent errors over the training drives; it is a property of the car and its sensors, so it
@@ -80,16 +82,16 @@ def fit_nees_inflation(
     tol: float = 0.1,
     step: float = 2.0,
     max_steps: int = 16,
-    knee: float = 0.02,
+    rise: float = 1.25,
 ) -> NeesFit:
     """Inflate the R variance of ``kinds`` by ``step^i`` until the training NEES is consistent (module doc).
 
     ``recordings``: training recordings with truth (those without are skipped), GNSS as the filter will
     see it; ``base``: the configuration (its other noise already fitted). Returns the first factor whose
     statistic is <= ``2 (1 + tol)``. When none is (the kinds' R cannot explain all of the overconfidence:
-    the statistic falls to a floor), the knee: the first factor whose next doubling lowers the statistic
-    by less than ``knee`` (relative), or raises it; the last factor tried when the range ends first.
-    ``ValueError`` for an unknown kind, bad settings or no recording with truth.
+    the statistic falls to a floor), :func:`choose_step` over the scan, which stops once the statistic
+    exceeds ``rise`` x its minimum (past the floor) or at the end of the range. ``ValueError`` for an
+    unknown kind, bad settings or no recording with truth.
     """
     bad = [k for k in kinds if k not in NEES_KINDS]
     if bad or not kinds:
@@ -99,38 +101,34 @@ def fit_nees_inflation(
         and step > 1.0
         and isinstance(max_steps, int)
         and max_steps >= 0
-        and 0.0 <= knee < 1.0
+        and rise > 1.0
     ):
         raise ValueError(
-            "fit_nees_inflation: tol > 0, step > 1, an int max_steps >= 0 and 0 <= knee < 1 required"
+            "fit_nees_inflation: tol > 0, step > 1, an int max_steps >= 0 and rise > 1 required"
         )
     recs = [r for r in recordings if r.truth is not None]
     if not recs:
         raise ValueError("fit_nees_inflation needs at least one training recording with truth")
     target = 2.0 * (1.0 + tol)
     trace: list[float] = []
-    chosen = None
     for i in range(max_steps + 1):
         stat = float(np.nanmedian([mean_nees_h(r, _inflated(base, kinds, step**i)) for r in recs]))
         if not math.isfinite(stat):
             break
         trace.append(stat)
-        chosen = choose_step(trace, target, knee)
-        if chosen is not None:
+        if stat <= target or stat > rise * min(trace):
             break
     if not trace:
         return NeesFit(base, 1.0, trace)
-    i = len(trace) - 1 if chosen is None else chosen
+    i = choose_step(trace, target, tol)
     return NeesFit(_inflated(base, kinds, step**i), step**i, trace)
 
 
-def choose_step(trace: Sequence[float], target: float, knee: float) -> int | None:
-    """The step chosen from the statistics so far (``trace[i]`` at factor ``step^i``), or None to try the
-    next: the newest if it is <= ``target``; the one before it if the newest lowered the statistic by
-    less than ``knee`` of it (or raised it: the knee, see the module doc)."""
-    i = len(trace) - 1
-    if trace[i] <= target:
-        return i
-    if i > 0 and trace[i - 1] - trace[i] < knee * trace[i - 1]:
-        return i - 1
-    return None
+def choose_step(trace: Sequence[float], target: float, tol: float) -> int:
+    """The step chosen from a scan's statistics (``trace[i]`` at factor ``step^i``): the first one <=
+    ``target``, else the first within ``tol x target`` of the lowest (module doc)."""
+    hit = [i for i, x in enumerate(trace) if x <= target]
+    if hit:
+        return hit[0]
+    floor = min(trace) + tol * target
+    return next(i for i, x in enumerate(trace) if x <= floor)

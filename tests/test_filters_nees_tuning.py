@@ -27,8 +27,10 @@ def recs() -> list:
 
 
 def _cfg(nhc_std: float) -> TrackerConfig:
+    # without the zero-velocity update: at the drives' standstills it holds the filter, which makes the
+    # 1x run less overconfident (median NEES_h 2.34) and these tests are about the NHC's R while driving
     return TrackerConfig(
-        heading="truth", wminet=False, wheel_speed=True, nhc=True, nhc_std=(nhc_std, nhc_std)
+        heading="truth", wminet=False, wheel_speed=True, nhc=True, nhc_std=(nhc_std, nhc_std), zupt=False
     )
 
 
@@ -73,11 +75,11 @@ def test_wid_nhc_fitted_on_other_trials_makes_trial02_rr_consistent(wid_root) ->
 
     base = PRESETS["ekf-nhc"].tracker_config("RR")
     fit = fit_nees_inflation([rec("trial04", 1), rec("trial08", 1)], base)
-    # the target (2.2) reached, or the knee of the statistic (the method's fallback: since the heading
+    # the target (2.2) reached, or the floor of the statistic (the method's fallback: since the heading
     # alignment's covariance is the fit's, session 7, the floor on 04/08 RR is ~2.4 at 16-64x)
     i = round(math.log2(fit.factor))
-    knee = len(fit.trace) == i + 2 and fit.trace[i] - fit.trace[i + 1] < 0.02 * fit.trace[i]
-    assert fit.factor >= 4.0 and (fit.trace[-1] <= 2.2 or knee), (fit.factor, fit.trace)
+    assert fit.factor >= 4.0 and (fit.trace[-1] <= 2.2 or fit.trace[i] <= min(fit.trace) + 0.22), (
+        fit.factor, fit.trace)
     test = rec("trial02", 0)
     before, after = mean_nees_h(test, base), mean_nees_h(test, fit.config)
     assert before > 6.0 and 1.0 <= after <= 4.0, (before, after)
@@ -101,19 +103,11 @@ WID_FOLD08_NO_ZUPT = [8.609, 8.219, 7.630, 6.794, 5.769, 4.665, 3.796, 3.175, 2.
                       2.521, 2.516, 2.507, 2.588, 3.269]
 
 
-def _walk(trace: list[float], target: float = 2.2, knee: float = 0.02) -> int | None:
-    for n in range(1, len(trace) + 1):
-        i = choose_step(trace[:n], target, knee)
-        if i is not None:
-            return i
-    return None
-
-
-def test_the_knee_reads_only_the_curve_around_it() -> None:
-    """Two nearly equal curves give the same factor (the earlier "within 5 % of the lowest seen" rule
-    gave 8192x and 512x: it depended on where the tail of the range ended)."""
-    assert _walk(WID_FOLD08_ZUPT) == _walk(WID_FOLD08_NO_ZUPT) == 10
-    assert _walk(WID_FOLD08_ZUPT[:11] + [9.0]) == 10  # a rise right after: the same knee
-    assert _walk([5.0, 3.0, 2.1, 1.0]) == 2  # the first consistent factor, not the lowest statistic
-    assert _walk([5.0, 4.0, 3.5]) is None  # still falling fast when the range ends: the caller takes the last
-    assert choose_step([3.0], 2.2, 0.02) is None and choose_step([2.0], 2.2, 0.02) == 0
+def test_the_choice_reads_the_floor_not_the_tail() -> None:
+    """Two nearly equal curves give factors within 2x (the earlier "within 5 % of the lowest seen" rule
+    gave 8192x and 512x); a curve whose first doublings buy little is not stopped early (a "knee" rule,
+    tried in between, stopped fold 04's scan at 1x: 6.76 -> 6.66)."""
+    assert choose_step(WID_FOLD08_ZUPT, 2.2, 0.1) == 10 and choose_step(WID_FOLD08_NO_ZUPT, 2.2, 0.1) == 9
+    assert choose_step([6.76, 6.66, 6.4, 5.0, 3.0, 2.6, 2.55, 2.5], 2.2, 0.1) == 5
+    assert choose_step([5.0, 3.0, 2.1, 1.0], 2.2, 0.1) == 2  # the first consistent factor
+    assert choose_step([3.0], 2.2, 0.1) == 0
