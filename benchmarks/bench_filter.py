@@ -30,12 +30,12 @@ import numpy as np
 
 from app.evaluate import truth_displacements
 from filters.esekf import ESEKF
-from filters.kernels import wheel_speed_variance
 from filters.measurements import nhc, other_wheel_speed, wheel_speed
 from filters.mechanization import MechanizationSettings
 from filters.state import ImuNoise, InitialUncertainty, NominalState
 from filters.tracker import Tracker, TrackerConfig
 from filters.wheel_epoch import other_streams
+from filters.wheel_kernels import wheel_speed_variance
 from recordings.conventions import G0
 from recordings.simulate import SimConfig, simulate
 

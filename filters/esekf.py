@@ -451,7 +451,7 @@ class ESEKF:
                    t: float) -> None:
         """One Joseph-form update with the rows ``keep`` of a stacked measurement with diagonal R
         (innovation ``y`` (m,), ``H`` (m, 15)): the rows the caller's per-row gate passed
-        (:func:`filters.kernels.row_gate`), so one outlier (e.g. a slipping wheel) does not take the
+        (:func:`filters.wheel_kernels.row_gate`), so one outlier (e.g. a slipping wheel) does not take the
         whole epoch with it. Nothing non-finite may be passed (the caller refuses it first)."""
         if self.transitions is not None and keep.any():
             self.transitions.before_injection(self.x, self.kf.P)

@@ -387,8 +387,8 @@ def other_wheel_speed(x: NominalState, geom: ImuGeometry, w_raw: np.ndarray, whe
     removed), ``h = u_j[0]`` (non-steered) or ``sign(u_j[0]) |u_j[0:2]|`` (steered), see the module doc.
     ``w_raw`` is the mechanized IMU's raw rate at the state's time.
 
-    Variance: ``var`` (the other wheel's own, :func:`filters.kernels.wheel_speed_variance`) plus the error
-    of the vehicle rate read from the spinning IMU: its axle is known to ``axle_misalignment`` [rad], so
+    Variance: ``var`` (the other wheel's own, :func:`filters.wheel_kernels.wheel_speed_variance`) plus the
+    error of the vehicle rate read from the spinning IMU: its axle is known to ``axle_misalignment`` [rad], so
     its spin ``a_b . (w_raw - b_g)`` leaks into the wheel-plane axes (x_v, z_v) by that fraction (an error
     that turns with the wheel, zero-mean over a revolution), seen through ``g = dh / d omega_v``:
     ``(axle_misalignment spin)^2 (g_x^2 + g_z^2)``."""

@@ -576,7 +576,7 @@ class Tracker:
 
     def _wheel_epoch(self, t: float, speed: bool, constrain: bool) -> None:
         """The own wheel speed, the NHC and the other wheels' speeds as one stacked update, gated per row
-        (:func:`filters.kernels.wheel_epoch`, :meth:`filters.esekf.ESEKF.apply_rows`); one update record
+        (:func:`filters.wheel_kernels.wheel_epoch`, :meth:`filters.esekf.ESEKF.apply_rows`); one update record
         per kind (``wheel_speed``, ``nhc``, ``wheel_speed:<imu>``). Another wheel counts where its stream
         has samples around the state's time (no gap)."""
         ekf, cfg, geom = self.ekf, self.cfg, self.geom

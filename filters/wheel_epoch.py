@@ -2,8 +2,8 @@
 and the update records of a stacked wheel epoch.
 
 The Tracker's wheel epoch (:meth:`filters.tracker.Tracker._wheel_epoch`) stacks the own wheel speed, the NHC
-and every other wheel's speed into one update (:func:`filters.kernels.wheel_epoch`); this module holds what
-that needs besides the filter itself, as functions of the recording and the configuration, so the Tracker
+and every other wheel's speed into one update (:func:`filters.wheel_kernels.wheel_epoch`); this module holds
+what that needs besides the filter itself, as functions of the recording and the configuration, so the Tracker
 only schedules and applies.
 """
 
@@ -18,21 +18,21 @@ import numpy as np
 from filters.config import TrackerConfig
 from filters.esekf import ESEKF, UpdateRecord
 from filters.history import Event
-from filters.kernels import wheel_epoch
 from filters.measurements import ImuGeometry, OtherWheel
 from filters.odometry import default_pair, rest_spin_speed
+from filters.wheel_kernels import wheel_epoch
 from filters.wheel_scale import ensure_scale, extend_rows
 from recordings.model import Recording
 
 _EMPTY = np.zeros(0)
 _GATES: dict[tuple[tuple[str, ...], float], np.ndarray] = {}  # (row kinds, gate) -> the gate of every row
 _NO_OTHERS = (_EMPTY, _EMPTY, np.zeros(1, dtype=np.int64), _EMPTY, np.zeros((0, 3)), np.zeros(0, dtype=bool),
-              _EMPTY)  # the other-wheel arguments of filters.kernels.wheel_epoch without other wheels
+              _EMPTY)  # the other-wheel arguments of filters.wheel_kernels.wheel_epoch without other wheels
 
 
 @dataclass(frozen=True)
 class OtherStreams:
-    """The other wheels' speed samples for :func:`filters.kernels.read_rates` and their geometry."""
+    """The other wheels' speed samples for :func:`filters.wheel_kernels.read_rates` and their geometry."""
 
     t: np.ndarray  # all streams' sample times, concatenated
     z: np.ndarray  # their speeds r a . (w - b_rest) [m/s]
@@ -69,9 +69,9 @@ def other_wheels(recording: Recording, cfg: TrackerConfig, geom: ImuGeometry) ->
 def other_streams(recording: Recording, cfg: TrackerConfig, others: tuple[OtherWheel, ...], t_rest: float,
                   n_nhc: int) -> OtherStreams:
     """The other wheels' speeds ``r a . (w - b_rest)`` per sample, one flat table for
-    :func:`filters.kernels.read_rates`. ``b_rest``: the mean axle rate over the rest window from ``t_rest``
-    (the filter IMU's first sample, ``align_s`` long; as ``gyro_bias_from_rest`` does for the filter IMU).
-    ``n_nhc``: the NHC rows of a wheel epoch (1 lateral, or 2 with the vertical one)."""
+    :func:`filters.wheel_kernels.read_rates`. ``b_rest``: the mean axle rate over the rest window from
+    ``t_rest`` (the filter IMU's first sample, ``align_s`` long; as ``gyro_bias_from_rest`` does for the
+    filter IMU). ``n_nhc``: the NHC rows of a wheel epoch (1 lateral, or 2 with the vertical one)."""
     ts, zs, max_dt = [], [], []
     for o in others:
         st = recording.imus[o.imu_id]
@@ -139,7 +139,7 @@ def stacked_update(ekf: ESEKF, cfg: TrackerConfig, geom: ImuGeometry, o: OtherSt
                    gate1: float, rejects: dict[str, int], speed: bool, constrain: bool, t: float,
                    updates: list[UpdateRecord], events: list[Event], drain: Callable[[], None]) -> None:
     """One wheel epoch: the own wheel speed (``speed``), the NHC (``constrain``) and the other wheels'
-    speeds as one update gated per row (:func:`filters.kernels.wheel_epoch`,
+    speeds as one update gated per row (:func:`filters.wheel_kernels.wheel_epoch`,
     :meth:`filters.esekf.ESEKF.apply_rows`); one update record per kind (:func:`record_rows`).
     ``drain`` moves the filter's repair notes into the event log right after the update."""
     x = ekf.x

@@ -16,8 +16,8 @@ z`` and, in the filter's error convention (estimate - truth, as every augmented 
 radius errors relative to each other stay in R (``wheel_radius_rel_std``) and in the odometry heading
 increment's own bias state (:mod:`filters.odometry`).
 
-The rows come from the compiled wheel epoch (:func:`filters.kernels.wheel_epoch`), which knows nothing of
-``eps``: :func:`extend_rows` adds the term, the column and the change of ``S`` (and re-gates the rows)
+The rows come from the compiled wheel epoch (:func:`filters.wheel_kernels.wheel_epoch`), which knows nothing
+of ``eps``: :func:`extend_rows` adds the term, the column and the change of ``S`` (and re-gates the rows)
 afterwards, O(m) per row.
 """
 

@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 from filters.esekf import chi2_gate
-from filters.kernels import read_rates, row_gate, wheel_epoch_rows, wheel_speed_variance
 from filters.measurements import (
     ImuGeometry,
     OtherWheel,
@@ -23,6 +22,7 @@ from filters.measurements import (
 )
 from filters.state import NominalState
 from filters.tracker import Tracker, TrackerConfig
+from filters.wheel_kernels import read_rates, row_gate, wheel_epoch_rows, wheel_speed_variance
 from recordings.conventions import dcm_to_quat, quat_normalize, quat_to_dcm, wheel_dcm, yaw_to_dcm
 from recordings.model import ImuStream
 from recordings.platforms import rosbot_xl, wid_car
