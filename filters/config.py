@@ -53,9 +53,19 @@ class TrackerConfig:
     # the time its random walk takes to reach that sigma again [s]
     wheel_scale_std: float = 0.01
     wheel_scale_time_s: float = 600.0
-    # the mechanized wheel IMU's axle direction is known to this (hub DOTs: 0.3-1.5 deg axle tilt): its
-    # spin leaks into the vehicle rate the other wheels' speeds are predicted with [rad]
+    # the mechanized wheel's toe, estimated (filters.wheel_scale): prior 1-sigma [rad] (0: off; a car's rear
+    # toe and the slip of a sloped road) and the time its random walk takes to reach that sigma again [s]
+    wheel_toe_std: float = math.radians(0.3)
+    wheel_toe_time_s: float = 600.0
+    # the mechanized wheel IMU's axle direction is known to this (hub DOTs: 0.3-1.5 deg axle tilt): the
+    # prior sigma of the axle-tilt states; without them (before the first heading interval, or with
+    # axle_tilt_models False) the white R of its spin leaking into the vehicle rate the other wheels'
+    # speeds are predicted with [rad]
     axle_misalignment_rad: float = math.radians(1.0)
+    # the axle-tilt states the heading increments estimate (filters.odometry) also enter every model that
+    # reads the vehicle frame from the axle: the NHC, the wheel speeds, the GNSS antenna's lever
+    # (filters.measurements.AxleTilt). False: those use the nominal axle
+    axle_tilt_models: bool = True
     # odometry heading increment (filters.odometry): the integrated left/right speed difference of a wheel
     # pair against the filter's heading change over an interval (a cloned yaw). None: on with wheel_speed
     # where the platform has a default pair (filters.odometry.default_pair: a car's rear hub IMUs)
@@ -144,7 +154,7 @@ class TrackerConfig:
                "odometry_yaw_bias_time_s": self.odometry_yaw_bias_time_s,
                "chassis_yaw_interval_s": self.chassis_yaw_interval_s,
                "wheel_scale_time_s": self.wheel_scale_time_s, "zupt_speed_mps": self.zupt_speed_mps,
-               "zupt_std": self.zupt_std}
+               "zupt_std": self.zupt_std, "wheel_toe_time_s": self.wheel_toe_time_s}
         for name, v in pos.items():
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ValueError(f"TrackerConfig.{name} must be a finite number > 0, got {v!r}")
@@ -187,10 +197,13 @@ class TrackerConfig:
         if self.discretization not in ("first", "second", "exact"):
             raise ValueError(f"TrackerConfig.discretization must be first/second/exact, "
                              f"got {self.discretization!r}")
-        for name in ("wheel_radius_rel_std", "axle_misalignment_rad", "wheel_scale_std"):
+        for name in ("wheel_radius_rel_std", "axle_misalignment_rad", "wheel_scale_std", "wheel_toe_std"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"TrackerConfig.{name} must be finite and >= 0, got {v!r}")
+        if not isinstance(self.axle_tilt_models, bool):
+            raise ValueError(f"TrackerConfig.axle_tilt_models must be True or False, "
+                             f"got {self.axle_tilt_models!r}")
         if self.wheel_speed_imus is not None:
             ids = tuple(self.wheel_speed_imus)
             if not all(isinstance(i, str) for i in ids) or len(set(ids)) != len(ids):

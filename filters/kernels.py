@@ -306,7 +306,7 @@ def _axle_frame_derivs(C_nb: np.ndarray, axle_b: np.ndarray) -> tuple:
 
 
 @numba.njit(**_NB)
-def _times_axle_skew(D: np.ndarray, ax: float, ay: float, az: float) -> np.ndarray:
+def times_axle_skew(D: np.ndarray, ax: float, ay: float, az: float) -> np.ndarray:
     """``D [a x]`` for a (3, 3) ``D``: the chain rule through ``da / dpsi = -[a x]`` (sign folded in)."""
     out = np.empty((3, 3))
     for i in range(3):
@@ -318,9 +318,8 @@ def _times_axle_skew(D: np.ndarray, ax: float, ay: float, az: float) -> np.ndarr
 
 
 @numba.njit(**_NB)
-def d_vehicle_times_wheel(C_nb: np.ndarray, axle_b: np.ndarray, L_v: np.ndarray) -> np.ndarray:
-    """Jacobian (3, 3) of ``C_nv L_v`` with respect to the attitude error psi (wheel IMU):
-    ``(L0 dx + L1 I + L2 dz) [a x]``."""
+def vehicle_times_da(C_nb: np.ndarray, axle_b: np.ndarray, L_v: np.ndarray) -> tuple:
+    """``(D, a)``: ``D = d(C_nv L_v) / d a_n = L0 dx + L1 I + L2 dz`` (3, 3) and the axle ``a_n``."""
     ax, ay, az, dx00, dx01, dx10, dx11, dz00, dz01, dz02, dz10, dz11, dz12, dz20, dz21 = \
         _axle_frame_derivs(C_nb, axle_b)
     l0, l1, l2 = L_v[0], L_v[1], L_v[2]
@@ -328,13 +327,20 @@ def d_vehicle_times_wheel(C_nb: np.ndarray, axle_b: np.ndarray, L_v: np.ndarray)
     D[0, 0], D[0, 1], D[0, 2] = l0 * dx00 + l1 + l2 * dz00, l0 * dx01 + l2 * dz01, l2 * dz02
     D[1, 0], D[1, 1], D[1, 2] = l0 * dx10 + l2 * dz10, l0 * dx11 + l1 + l2 * dz11, l2 * dz12
     D[2, 0], D[2, 1], D[2, 2] = l2 * dz20, l2 * dz21, l1
-    return _times_axle_skew(D, ax, ay, az)
+    return D, ax, ay, az
 
 
 @numba.njit(**_NB)
-def d_vehicle_transpose_times_wheel(C_nb: np.ndarray, axle_b: np.ndarray, w_n: np.ndarray) -> np.ndarray:
-    """Jacobian (3, 3) of ``C_nv^T w_n`` (``w_n`` held fixed) with respect to psi (wheel IMU):
-    ``[w^T dx; w^T; w^T dz] [a x]``."""
+def d_vehicle_times_wheel(C_nb: np.ndarray, axle_b: np.ndarray, L_v: np.ndarray) -> np.ndarray:
+    """Jacobian (3, 3) of ``C_nv L_v`` with respect to the attitude error psi (wheel IMU):
+    ``(L0 dx + L1 I + L2 dz) [a x]``."""
+    D, ax, ay, az = vehicle_times_da(C_nb, axle_b, L_v)
+    return times_axle_skew(D, ax, ay, az)
+
+
+@numba.njit(**_NB)
+def vehicle_transpose_times_da(C_nb: np.ndarray, axle_b: np.ndarray, w_n: np.ndarray) -> tuple:
+    """``(D, a)``: ``D = d(C_nv^T w_n) / d a_n = [w^T dx; w^T; w^T dz]`` (3, 3) and the axle ``a_n``."""
     ax, ay, az, dx00, dx01, dx10, dx11, dz00, dz01, dz02, dz10, dz11, dz12, dz20, dz21 = \
         _axle_frame_derivs(C_nb, axle_b)
     w0, w1, w2 = w_n[0], w_n[1], w_n[2]
@@ -344,7 +350,49 @@ def d_vehicle_transpose_times_wheel(C_nb: np.ndarray, axle_b: np.ndarray, w_n: n
     D[2, 0] = w0 * dz00 + w1 * dz10 + w2 * dz20
     D[2, 1] = w0 * dz01 + w1 * dz11 + w2 * dz21
     D[2, 2] = w0 * dz02 + w1 * dz12
-    return _times_axle_skew(D, ax, ay, az)
+    return D, ax, ay, az
+
+
+@numba.njit(**_NB)
+def d_vehicle_transpose_times_wheel(C_nb: np.ndarray, axle_b: np.ndarray, w_n: np.ndarray) -> np.ndarray:
+    """Jacobian (3, 3) of ``C_nv^T w_n`` (``w_n`` held fixed) with respect to psi (wheel IMU):
+    ``[w^T dx; w^T; w^T dz] [a x]``."""
+    D, ax, ay, az = vehicle_transpose_times_da(C_nb, axle_b, w_n)
+    return times_axle_skew(D, ax, ay, az)
+
+
+# --- the axle tilt of the mechanized wheel IMU (filters.measurements.AxleTilt) -------------------------
+@numba.njit(**_NB)
+def tilted_axle(axle_b: np.ndarray, basis: np.ndarray, eps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The true axle ``a_t = (a_b + E^T eps) / |.|`` (3,) for the tilt ``eps`` (k,) along the rows of
+    ``basis`` ``E`` (k, 3), and ``d a_t / d eps`` as rows (k, 3): ``(I - a_t a_t^T) e_i / |a_b + E^T eps|``.
+    ``k = 0``: ``axle_b`` itself (no tilt)."""
+    k = basis.shape[0]
+    dA = np.zeros((k, 3))
+    if k == 0:
+        return axle_b.copy(), dA
+    s = axle_b.copy()
+    for i in range(k):
+        for j in range(3):
+            s[j] += eps[i] * basis[i, j]
+    nrm = math.sqrt(s[0] * s[0] + s[1] * s[1] + s[2] * s[2])
+    a = s / nrm
+    for i in range(k):
+        ae = a[0] * basis[i, 0] + a[1] * basis[i, 1] + a[2] * basis[i, 2]
+        for j in range(3):
+            dA[i, j] = (basis[i, j] - a[j] * ae) / nrm
+    return a, dA
+
+
+@numba.njit(**_NB)
+def axle_n_derivs(C: np.ndarray, dA: np.ndarray) -> np.ndarray:
+    """``d a_n / d eps`` as rows (k, 3): ``C dA_i``."""
+    k = dA.shape[0]
+    out = np.empty((k, 3))
+    for i in range(k):
+        for j in range(3):
+            out[i, j] = C[j, 0] * dA[i, 0] + C[j, 1] * dA[i, 1] + C[j, 2] * dA[i, 2]
+    return out
 
 
 @numba.njit(**_NB)
@@ -370,3 +418,25 @@ def point_position_wheel(p_n: np.ndarray, q_nb: np.ndarray, lever_b: np.ndarray,
             for j in range(3):
                 H[i, 6 + j] += D[i, j]
     return p, H, C_nv
+
+
+@numba.njit(**_NB)
+def point_position_wheel_tilted(p_n: np.ndarray, q_nb: np.ndarray, lever_b: np.ndarray, axle_b: np.ndarray,
+                                basis: np.ndarray, eps: np.ndarray, L_v: np.ndarray
+                                ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`point_position_wheel` with the true axle of the tilt ``eps`` along ``basis``
+    (:func:`tilted_axle`): position (3,) and Jacobian (3, 15 + k), the last ``k`` columns those of the
+    tilt (its error estimate - truth: ``-d p / d eps``)."""
+    a, dA = tilted_axle(axle_b, basis, eps)
+    p, H15, _ = point_position_wheel(p_n, q_nb, lever_b, a, L_v)
+    k = basis.shape[0]
+    H = np.zeros((3, 15 + k))
+    H[:, :15] = H15
+    if L_v[0] != 0.0 or L_v[1] != 0.0 or L_v[2] != 0.0:
+        C = dcm1(q_nb)
+        D, _, _, _ = vehicle_times_da(C, a, L_v)
+        da_n = axle_n_derivs(C, dA)
+        for i in range(k):
+            for r in range(3):
+                H[r, 15 + i] = -(D[r, 0] * da_n[i, 0] + D[r, 1] * da_n[i, 1] + D[r, 2] * da_n[i, 2])
+    return p, H

@@ -23,6 +23,10 @@ height: the forward and lateral components used below are exact. Resolved in v t
 ``x_v``: its spin times radius is ``u_j[0]``; a steered wheel rolls along its own (unknown) heading: its
 spin times radius is the horizontal speed ``sign(u_j[0]) |u_j[0:2]|``.
 
+The hub sensor's true spin axis is off ``a_b`` by its axle tilt (0.3-1.5 deg on the WID car's DOTs): with
+the filter's tilt states (:class:`AxleTilt`) the vehicle frame is built from the tilted axle instead (GNSS
+lever here; the wheel epoch's rows in :mod:`filters.wheel_kernels`).
+
 For a chassis IMU the same formulas hold with ``C_nv = C_nb C_vs^T`` and the tracked point being the
 vehicle origin.
 """
@@ -39,6 +43,7 @@ from filters.kernels import (
     d_vehicle_times_wheel,
     d_vehicle_transpose_times_wheel,
     point_position_wheel,
+    point_position_wheel_tilted,
     vehicle_dcm_wheel,
 )
 from filters.small import cross1, dcm1, skew1
@@ -114,6 +119,39 @@ class OtherWheel:
         return cls(imu_id, d_v, axle_s, float(w.radius), bool(w.steered))
 
 
+def axle_basis(axle_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors across the nominal axle ``axle_b`` (body frame): the axes of the axle tilt."""
+    a = axle_b / np.linalg.norm(axle_b)
+    ref = np.eye(3)[int(np.argmin(np.abs(a)))]
+    e1 = np.cross(a, ref)
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(a, e1)
+
+
+@dataclass(frozen=True)
+class AxleTilt:
+    """The mechanized wheel IMU's axle tilt as the filter holds it (the augmented states ``axle_tilt_1/2``
+    of :mod:`filters.odometry`): the hub sensor's true spin axis is ``a_t = (a_b + E^T eps) / |.|`` with
+    ``E`` (2, 3) the rows of :func:`axle_basis` and ``eps`` (2,) [rad], at columns ``cols`` (2,) of the
+    filter's error state of dimension ``dim`` (error estimate - truth, as every augmented parameter).
+
+    Every measurement that reads the vehicle frame from the axle (the NHC, the wheel speeds, a
+    vehicle-fixed point such as the GNSS antenna) then uses ``a_t`` and carries the tilt's columns.
+    """
+
+    basis: np.ndarray
+    eps: np.ndarray
+    cols: np.ndarray
+    dim: int
+
+    def full_width(self, H: np.ndarray) -> np.ndarray:
+        """``H`` (m, 15 + 2) of a model with the tilt as the filter's (m, dim)."""
+        Hf = np.zeros((H.shape[0], self.dim))
+        Hf[:, :N_ERR] = H[:, :N_ERR]
+        Hf[:, self.cols] = H[:, N_ERR:]
+        return Hf
+
+
 @dataclass
 class Measurement:
     """One linearized measurement: ``z``, predicted ``h``, Jacobian ``H`` (m, 15 or more), noise ``R``."""
@@ -169,15 +207,20 @@ def vehicle_yaw(q_nb: np.ndarray, geom: ImuGeometry) -> float:
 
 # --- points -----------------------------------------------------------------------------------------
 def point_position(
-    x: NominalState, geom: ImuGeometry, x_v: np.ndarray | None = None
+    x: NominalState, geom: ImuGeometry, x_v: np.ndarray | None = None, tilt: AxleTilt | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """Position (3,) of a vehicle-fixed point and its Jacobian (3, 15).
 
     ``x_v`` None: the tracked point itself (wheel centre / vehicle origin); otherwise the point at
-    ``x_v`` in the vehicle frame (e.g. the reference point ``0`` or the antenna).
+    ``x_v`` in the vehicle frame (e.g. the reference point ``0`` or the antenna). ``tilt`` (wheel IMU):
+    the vehicle frame from the tilted axle, the Jacobian (3, ``tilt.dim``) with the tilt's columns.
     """
     if geom.role == "wheel":  # compiled (filters.kernels), the same formulas as below
         L = np.zeros(3) if x_v is None else np.asarray(x_v, dtype=float) - geom.point_v
+        if tilt is not None:
+            p, H = point_position_wheel_tilted(x.p_n, x.q_nb, geom.lever_b, geom.axle_b, tilt.basis, tilt.eps,
+                                               L)
+            return p, tilt.full_width(H)
         return point_position_wheel(x.p_n, x.q_nb, geom.lever_b, geom.axle_b, L)[:2]
     C_nb = dcm1(x.q_nb)
     w = C_nb @ geom.lever_b
@@ -226,11 +269,13 @@ def gnss_std_table(gnss: GnssStream, std: tuple[float, float, float] | None,
 
 # --- measurement models -------------------------------------------------------------------------------
 def gnss_position(
-    x: NominalState, geom: ImuGeometry, p_fix_n: np.ndarray, std_n: np.ndarray, *, dt: float = 0.0
+    x: NominalState, geom: ImuGeometry, p_fix_n: np.ndarray, std_n: np.ndarray, *, dt: float = 0.0,
+    tilt: AxleTilt | None = None,
 ) -> Measurement:
     """3D GNSS antenna position. ``dt`` = fix time - state time (<= one IMU interval): the prediction is
-    extrapolated with the IMU velocity. ``std_n`` (3,) 1-sigma E, N, U [m]."""
-    p, H = point_position(x, geom, geom.antenna_v)
+    extrapolated with the IMU velocity. ``std_n`` (3,) 1-sigma E, N, U [m]. ``tilt``: the antenna's lever
+    through the tilted axle (:func:`point_position`)."""
+    p, H = point_position(x, geom, geom.antenna_v, tilt)
     if dt != 0.0:
         p = p + x.v_n * dt
         H[:, V] += -dt * _I3

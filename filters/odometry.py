@@ -69,7 +69,7 @@ import numpy as np
 from filters.config import TrackerConfig
 from filters.esekf import ESEKF
 from filters.history import Event
-from filters.measurements import ImuGeometry, Measurement, vehicle_yaw_jacobian
+from filters.measurements import AxleTilt, ImuGeometry, Measurement, axle_basis, vehicle_yaw_jacobian
 from filters.small import dcm1, skew1
 from filters.state import PHI, ImuNoise
 from recordings.model import Platform, Recording
@@ -111,13 +111,19 @@ def default_pair(platform: Platform, recording_imus: set[str] | dict) -> tuple[s
     return ids[0], ids[1]
 
 
-def axle_basis(axle_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Two unit vectors across the nominal axle ``axle_b`` (body frame): the axes of the axle tilt."""
-    a = axle_b / np.linalg.norm(axle_b)
-    ref = np.eye(3)[int(np.argmin(np.abs(a)))]
-    e1 = np.cross(a, ref)
-    e1 /= np.linalg.norm(e1)
-    return e1, np.cross(a, e1)
+def axle_tilt(ekf: ESEKF, geom: ImuGeometry) -> AxleTilt | None:
+    """The axle tilt states (:data:`AXLE_KEYS`) of the filter as the measurement models take them, None
+    when the filter has none (e.g. before the first heading interval, after a reset, or with
+    ``axle_misalignment_rad`` 0)."""
+    cols, eps = [], []
+    for c_key in AXLE_KEYS:
+        try:
+            col, c = ekf.clone_index(c_key)
+        except KeyError:
+            return None
+        cols.append(col)
+        eps.append(float(c.value[0]))
+    return AxleTilt(np.array(axle_basis(geom.axle_b)), np.array(eps), np.array(cols, dtype=np.int64), ekf.dim)
 
 
 def axle_yaw_lever(q_nb: np.ndarray, axle_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

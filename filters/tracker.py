@@ -49,7 +49,7 @@ from filters.history import HIST_FIELDS, Event, History, HistoryBuffer, record_e
 from filters.imu_gaps import ImuSamples, coast, gap_event, yaw_rate_before
 from filters.measurements import ImuGeometry, Measurement, gnss_position, gnss_std_table, nhc, wheel_speed
 from filters.mechanization import MechanizationSettings
-from filters.odometry import HeadingIncrement, chassis_imu, end_intervals, heading_increments
+from filters.odometry import HeadingIncrement, axle_tilt, chassis_imu, end_intervals, heading_increments
 from filters.small import dcm1
 from filters.smoother_align import smooth_tracker
 from filters.smoother_store import SmootherStore, StoreSnapshot
@@ -111,8 +111,8 @@ class Tracker:
                  wminet: DisplacementFixes | None = None, *, imu_period_s: float | None = None) -> None:
         self.recording = recording
         cfg = self.cfg = config or TrackerConfig()
-        if cfg.wheel_scale_std > 0.0 and skid_steers(recording.platform):  # filters.wheel_scale
-            cfg = self.cfg = replace(cfg, wheel_scale_std=0.0)
+        if (cfg.wheel_scale_std > 0.0 or cfg.wheel_toe_std > 0.0) and skid_steers(recording.platform):
+            cfg = self.cfg = replace(cfg, wheel_scale_std=0.0, wheel_toe_std=0.0)  # filters.wheel_scale
         if cfg.imu_id not in recording.imus:
             raise ValueError(f"recording {recording.name!r} has no IMU stream {cfg.imu_id!r} "
                              f"(has {sorted(recording.imus)})")
@@ -657,7 +657,8 @@ class Tracker:
     def _gnss_measurement(self, t: float, i: int) -> Measurement:
         g = self.recording.gnss
         assert g is not None and self.ekf is not None
-        return gnss_position(self.ekf.x, self.geom, g.p_n[i], self._gnss_std(i), dt=t - self.ekf.t)
+        return gnss_position(self.ekf.x, self.geom, g.p_n[i], self._gnss_std(i), dt=t - self.ekf.t,
+                             tilt=axle_tilt(self.ekf, self.geom) if self.cfg.axle_tilt_models else None)
 
     def _record(self, t: float) -> None:
         assert self.ekf is not None

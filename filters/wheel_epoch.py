@@ -19,13 +19,15 @@ from filters.config import TrackerConfig
 from filters.esekf import ESEKF, UpdateRecord
 from filters.history import Event
 from filters.measurements import ImuGeometry, OtherWheel
-from filters.odometry import default_pair, rest_spin_speed
+from filters.odometry import axle_tilt, default_pair, rest_spin_speed
+from filters.state import N_ERR
 from filters.wheel_kernels import wheel_epoch
-from filters.wheel_scale import ensure_scale, extend_rows
+from filters.wheel_scale import TOE_KEY, ensure_scale, extend_rows
 from recordings.model import Recording
 
 _EMPTY = np.zeros(0)
 _GATES: dict[tuple[tuple[str, ...], float], np.ndarray] = {}  # (row kinds, gate) -> the gate of every row
+_NO_TILT = (np.zeros((0, 3)), _EMPTY, np.arange(N_ERR, dtype=np.int64))  # tilt arguments: none
 _NO_OTHERS = (_EMPTY, _EMPTY, np.zeros(1, dtype=np.int64), _EMPTY, np.zeros((0, 3)), np.zeros(0, dtype=bool),
               _EMPTY)  # the other-wheel arguments of filters.wheel_kernels.wheel_epoch without other wheels
 
@@ -156,11 +158,20 @@ def stacked_update(ekf: ESEKF, cfg: TrackerConfig, geom: ImuGeometry, o: OtherSt
         gate = np.array([gate1 if rejects.get(k, 0) < n_max else math.inf for k in kinds])
     std = cfg.wheel_speed_std
     t_o, z_o, starts, max_dt, d_v, steered, r_o = src
+    tilt = axle_tilt(ekf, geom) if cfg.axle_tilt_models else None
+    basis, eps, cols = _NO_TILT if tilt is None else (tilt.basis, tilt.eps, np.r_[_NO_TILT[2], tilt.cols])
+    toe = _EMPTY
+    if constrain and cfg.wheel_toe_std > 0.0:  # the mechanized wheel's toe: filters.wheel_scale
+        col_t = ensure_scale(ekf, cfg.wheel_toe_std, cfg.wheel_toe_time_s, 1.0 / cfg.wheel_rate_hz, TOE_KEY)
+        toe = ekf.clone_index(TOE_KEY)[1].value
+        cols = np.r_[cols, col_t]
+    # the axle's uncertainty as white R on the other wheels' rows, unless the tilt is a state (then in P)
+    misalign = cfg.axle_misalignment_rad if tilt is None else 0.0
     z, h, H, R, y, S, keep, ok, finite = wheel_epoch(
         ekf.t, t_o, z_o, starts, max_dt, x.v_n, x.q_nb, x.b_g, ekf.w_prev, geom.lever_b, geom.axle_b,
         geom.radius, std * std if speed else 0.0, nhc_vars if constrain else _EMPTY, d_v, steered,
-        r_o, std, cfg.rest_gyro_bias_std, cfg.wheel_radius_rel_std, cfg.axle_misalignment_rad, ekf.kf.P,
-        gate)
+        r_o, std, cfg.rest_gyro_bias_std, cfg.wheel_radius_rel_std, misalign, basis, eps, toe, cols,
+        ekf.kf.P, gate)
     ok_l = ok.tolist()
     if False in ok_l:  # a wheel without a value at this time has no row
         n_fix = z.size - sum(ok_l)
@@ -169,7 +180,12 @@ def stacked_update(ekf: ESEKF, cfg: TrackerConfig, geom: ImuGeometry, o: OtherSt
     if finite and speed and cfg.wheel_scale_std > 0.0:  # the common rolling-radius scale: filters.wheel_scale
         col = ensure_scale(ekf, cfg.wheel_scale_std, cfg.wheel_scale_time_s, 1.0 / cfg.wheel_rate_hz)
         rows = np.array([k.startswith("wheel_speed") for k in kinds], dtype=bool)
-        y, H, S, keep = extend_rows(ekf, col, rows, z, y, H, R, S, gate)
+        y, H, S, keep = extend_rows(ekf, col, rows, z, y, H, R, S, gate,
+                                    None if H.shape[1] == N_ERR else cols)
+    elif finite and H.shape[1] > N_ERR:
+        Hf = np.zeros((H.shape[0], ekf.dim))
+        Hf[:, cols] = H
+        H = Hf
     if finite:
         ekf.apply_rows(y, H, R, keep, "wheel epoch", t)
         drain()

@@ -29,6 +29,8 @@ from recordings.platforms import rosbot_xl, wid_car
 from recordings.simulate import SimConfig, simulate
 from tests.test_filters_measurements import fd_jacobian, rand_state
 
+NO_TILT = np.zeros((0, 3))  # the tilt basis of a wheel epoch without the axle-tilt states
+
 
 def _random_wheels(rng: np.random.Generator) -> tuple[ImuGeometry, list[OtherWheel]]:
     C_ws = quat_to_dcm(quat_normalize(rng.normal(size=4)))
@@ -104,7 +106,8 @@ def test_compiled_wheel_epoch_equals_the_numpy_models(rng, vertical):
     z, h, H, R = wheel_epoch_rows(x.v_n, x.q_nb, x.b_g, w_raw, geom.lever_b, geom.axle_b, geom.radius,
                                   std**2, nhc_vars, np.array([o.d_v for o in others]),
                                   np.array([o.steered for o in others]), z_o,
-                                  np.array([o.radius for o in others]), std, bias_std, rel, 0.02)
+                                  np.array([o.radius for o in others]), std, bias_std, rel, 0.02, NO_TILT,
+                                  np.zeros(0), np.zeros(0))
     ref = [wheel_speed(x, geom, w_raw, std), nhc(x, geom, w_raw, 0.1, 0.2 if vertical else None)]
     ref += [other_wheel_speed(x, geom, w_raw, o, zz,
                               wheel_speed_variance(abs(zz), std, bias_std, o.radius, rel), 0.02)
@@ -118,7 +121,8 @@ def test_compiled_wheel_epoch_equals_the_numpy_models(rng, vertical):
     z2, h2, H2, _ = wheel_epoch_rows(x.v_n, x.q_nb, x.b_g, w_raw, geom.lever_b, geom.axle_b, geom.radius,
                                      0.0, np.zeros(0), np.array([o.d_v for o in others]),
                                      np.array([o.steered for o in others]), z_o,
-                                     np.array([o.radius for o in others]), std, bias_std, rel, 0.02)
+                                     np.array([o.radius for o in others]), std, bias_std, rel, 0.02,
+                                     NO_TILT, np.zeros(0), np.zeros(0))
     assert np.allclose(H2, H[-2:]) and np.allclose(h2, h[-2:]) and np.array_equal(z2, z_o)
 
 
@@ -152,7 +156,7 @@ def test_row_gate_drops_only_the_outlier_row(rng):
     R = np.array([0.1, 0.2, 0.3, 0.4])
     S_ref = H @ P[:15, :15] @ H.T + np.diag(R)
     y = np.sqrt(np.diag(S_ref)) * np.array([0.5, -1.0, 20.0, 2.0])
-    S, keep = row_gate(P, H, R, y, np.array([9.0, 9.0, 9.0, math.inf]))
+    S, keep = row_gate(P, H, R, y, np.array([9.0, 9.0, 9.0, math.inf]), np.arange(15))
     assert np.allclose(S, S_ref, rtol=1e-12)
     assert keep.tolist() == [True, True, False, True]
 

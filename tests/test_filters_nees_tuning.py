@@ -68,7 +68,8 @@ def test_a_consistent_filter_keeps_its_r_and_bad_settings_are_refused(recs: list
 @pytest.mark.wid
 def test_wid_nhc_fitted_on_other_trials_makes_trial02_rr_consistent(wid_root) -> None:
     """Leave-one-out in small: the NHC inflation fitted on trials 04 and 08 (their truth, degraded GNSS)
-    carries over to trial 02 with filter IMU RR, the worst case of the declared noise (NEES_h ~10)."""
+    carries over to trial 02 with filter IMU RR, the worst case of the declared noise (NEES_h 5.2 with the
+    axle tilt in the NHC and the toe state, ~10 before)."""
 
     def rec(name: str, seed: int):
         return regnss(load_wid_trial(wid_root / name, gnss_model=None), GNSS_DEGRADED_WID, seed)
@@ -82,7 +83,7 @@ def test_wid_nhc_fitted_on_other_trials_makes_trial02_rr_consistent(wid_root) ->
         fit.factor, fit.trace)
     test = rec("trial02", 0)
     before, after = mean_nees_h(test, base), mean_nees_h(test, fit.config)
-    assert before > 6.0 and 1.0 <= after <= 4.0, (before, after)
+    assert before > 4.0 and 1.0 <= after <= 4.0, (before, after)
     tr = test.truth
     assert tr is not None
 

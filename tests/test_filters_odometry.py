@@ -136,7 +136,9 @@ def test_the_heading_of_a_turning_car_without_gnss_tracks_with_it(ideal):
     assert "odometry_yaw" not in off.counts()["accepted"]
     e_off, e_on = _yaw_rms(off, t0 + T_GNSS), _yaw_rms(on, t0 + T_GNSS)
     assert e_off > math.radians(3.0)
-    assert e_on < 0.8 * e_off, (e_on, e_off)  # measured: 2.4 vs 3.3 deg (noiseless)
+    # measured (noiseless): 2.7 vs 3.3 deg; 2.4 with the axle tilt in the increments only
+    # (axle_tilt_models False): the tilt states, observed by the NHC, take up part of the 3 % error
+    assert e_on < 0.85 * e_off, (e_on, e_off)
 
 
 @pytest.mark.slow
