@@ -72,6 +72,24 @@ def _rows_t_times(C: np.ndarray, M: np.ndarray, out: np.ndarray, c0: int) -> Non
 
 
 @numba.njit(**_NB)
+def _attitude_columns(C_nv: np.ndarray, C: np.ndarray, a_t: np.ndarray, x: np.ndarray, sign: float,
+                      y: np.ndarray, M: np.ndarray, J: np.ndarray) -> np.ndarray:
+    """The attitude columns of ``J`` (6:9) set to ``C_nv^T (sign [x ×])`` plus the axle-derived vehicle
+    frame's own change applied to ``y`` (``d(C_nv^T) y``); returns that frame derivative for ``y``, which
+    the tilt columns reuse. ``M`` is scratch (3, 3)."""
+    M[0, 0], M[0, 1], M[0, 2] = 0.0, -sign * x[2], sign * x[1]
+    M[1, 0], M[1, 1], M[1, 2] = sign * x[2], 0.0, -sign * x[0]
+    M[2, 0], M[2, 1], M[2, 2] = -sign * x[1], sign * x[0], 0.0
+    _rows_t_times(C_nv, M, J, 6)
+    Dy, ax, ay, az = vehicle_transpose_times_da(C, a_t, y)
+    D = times_axle_skew(Dy, ax, ay, az)
+    for i in range(3):
+        for j in range(3):
+            J[i, 6 + j] += D[i, j]
+    return Dy
+
+
+@numba.njit(**_NB)
 def wheel_epoch_rows(
     v_n: np.ndarray, q_nb: np.ndarray, b_g: np.ndarray, w_raw: np.ndarray, lever_b: np.ndarray,
     axle_b: np.ndarray, radius: float, own_var: float, nhc_vars: np.ndarray, d_v: np.ndarray,
@@ -127,15 +145,7 @@ def wheel_epoch_rows(
     for i in range(3):
         for j in range(3):
             J0[i, 3 + j] = -C_nv[j, i]
-    M[0, 0], M[0, 1], M[0, 2] = 0.0, s[2], -s[1]
-    M[1, 0], M[1, 1], M[1, 2] = -s[2], 0.0, s[0]
-    M[2, 0], M[2, 1], M[2, 2] = s[1], -s[0], 0.0
-    _rows_t_times(C_nv, M, J0, 6)
-    Dv, ax, ay, az = vehicle_transpose_times_da(C, a_t, v_c)
-    D = times_axle_skew(Dv, ax, ay, az)
-    for i in range(3):
-        for j in range(3):
-            J0[i, 6 + j] += D[i, j]
+    Dv = _attitude_columns(C_nv, C, a_t, s, -1.0, v_c, M, J0)
     for i in range(3):  # -C [l x]
         M[i, 0] = -(C[i, 1] * l2 - C[i, 2] * l1)
         M[i, 1] = -(C[i, 2] * l0 - C[i, 0] * l2)
@@ -189,15 +199,7 @@ def wheel_epoch_rows(
     for i in range(3):
         om[i] = C[i, 0] * p0 + C[i, 1] * p1 + C[i, 2] * p2
     Jo = np.zeros((3, 15))  # d(C_nv^T omega_n): attitude C_nv^T [om x] + DT(om), bias -C_nv^T C Pa
-    M[0, 0], M[0, 1], M[0, 2] = 0.0, -om[2], om[1]
-    M[1, 0], M[1, 1], M[1, 2] = om[2], 0.0, -om[0]
-    M[2, 0], M[2, 1], M[2, 2] = -om[1], om[0], 0.0
-    _rows_t_times(C_nv, M, Jo, 6)
-    Do, ax, ay, az = vehicle_transpose_times_da(C, a_t, om)
-    D = times_axle_skew(Do, ax, ay, az)
-    for i in range(3):
-        for j in range(3):
-            Jo[i, 6 + j] += D[i, j]
+    Do = _attitude_columns(C_nv, C, a_t, om, 1.0, om, M, Jo)
     for i in range(3):
         for j in range(3):
             M[i, j] = -(C[i, j] - (C[i, 0] * a_t[0] + C[i, 1] * a_t[1] + C[i, 2] * a_t[2]) * a_t[j])
