@@ -12,9 +12,11 @@ error the state absorbs; the truth of the training recordings can.
 Method: run the filter on the training recordings (which carry truth: RTK on the WID car) and scale the
 R variance of the chosen kinds (default NHC) by ``step^i`` (i = 0 .. ``max_steps``), the first that makes
 the horizontal NEES consistent: the median over the recordings of each one's mean horizontal NEES after
-the estimates begin <= ``2 (1 + tol)`` (2 dof); if no factor gets there, the smallest factor whose
-statistic is within the target's own tolerance (``tol`` x target, 0.22) of the lowest one the scan reached (it
-scans until the statistic rises past ``rise`` x its minimum, or to the end of the range). On the WID
+the estimates begin <= ``2 (1 + tol)`` (2 dof), or, where the scan's lowest statistic is within 0.22 of
+that or above it, the smallest factor within the target's own tolerance (``tol`` x target, 0.22) of
+that lowest one (it scans until the target is reached, the statistic rises past ``rise`` x its minimum,
+or the range ends). Fold 08 RR, with the axle-tilt states, crept from 2.37 at 256x to 2.196 at 16384x:
+"the first factor <= 2.2" took the NHC off (sigma 4.4 m/s, 08 RR 0.38 -> 0.46 m over 3 seeds). On the WID
 folds the statistic falls from ~7-9 to ~2.4-2.5 by 512-1024x, then creeps down or up by hundredths over
 the next 64x (the NHC as good as off). Two earlier rules read that flat tail wrongly (docs/filter.md,
 "Zero-velocity update"): "the smallest factor within 5 % of the lowest statistic" moved fold 08's factor
@@ -125,10 +127,8 @@ def fit_nees_inflation(
 
 
 def choose_step(trace: Sequence[float], target: float, tol: float) -> int:
-    """The step chosen from a scan's statistics (``trace[i]`` at factor ``step^i``): the first one <=
-    ``target``, else the first within ``tol x target`` of the lowest (module doc)."""
-    hit = [i for i, x in enumerate(trace) if x <= target]
-    if hit:
-        return hit[0]
-    floor = min(trace) + tol * target
-    return next(i for i, x in enumerate(trace) if x <= floor)
+    """The step chosen from a scan's statistics (``trace[i]`` at factor ``step^i``): the first one within
+    ``tol x target`` of the lowest, or <= ``target`` if that is higher (module doc): a statistic that
+    creeps below the target only in the flat tail does not pull the choice there."""
+    level = max(target, min(trace) + tol * target)
+    return next(i for i, x in enumerate(trace) if x <= level)

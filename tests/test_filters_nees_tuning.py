@@ -110,5 +110,9 @@ def test_the_choice_reads_the_floor_not_the_tail() -> None:
     tried in between, stopped fold 04's scan at 1x: 6.76 -> 6.66)."""
     assert choose_step(WID_FOLD08_ZUPT, 2.2, 0.1) == 10 and choose_step(WID_FOLD08_NO_ZUPT, 2.2, 0.1) == 9
     assert choose_step([6.76, 6.66, 6.4, 5.0, 3.0, 2.6, 2.55, 2.5], 2.2, 0.1) == 5
-    assert choose_step([5.0, 3.0, 2.1, 1.0], 2.2, 0.1) == 2  # the first consistent factor
+    assert choose_step([5.0, 3.0, 2.1], 2.2, 0.1) == 2  # the first consistent factor
+    # fold 08 RR with the axle-tilt states: the target reached only by creeping in the tail (16384x)
+    rr = [10.775, 10.201, 9.246, 7.869, 6.229, 4.667, 3.477, 2.738, 2.374, 2.276, 2.235, 2.220, 2.212, 2.204,
+          2.196]
+    assert choose_step(rr, 2.2, 0.1) == 8
     assert choose_step([3.0], 2.2, 0.1) == 0
