@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Literal
 
 import numpy as np
@@ -74,6 +75,12 @@ class ImuGeometry:
     point_v: np.ndarray
     antenna_v: np.ndarray
     radius: float
+
+    @cached_property
+    def tilt_basis(self) -> np.ndarray:
+        """(2, 3) :func:`axle_basis` of ``axle_b``, computed once (the wheel epoch and every GNSS fix read
+        it; ~0.1 ms a call)."""
+        return np.array(axle_basis(self.axle_b))
 
     @classmethod
     def from_platform(cls, platform: Platform, imu_id: str) -> ImuGeometry:

@@ -69,7 +69,7 @@ import numpy as np
 from filters.config import TrackerConfig
 from filters.esekf import ESEKF
 from filters.history import Event
-from filters.measurements import AxleTilt, ImuGeometry, Measurement, axle_basis, vehicle_yaw_jacobian
+from filters.measurements import AxleTilt, ImuGeometry, Measurement, vehicle_yaw_jacobian
 from filters.small import dcm1, skew1
 from filters.state import PHI, ImuNoise
 from recordings.model import Platform, Recording
@@ -123,7 +123,7 @@ def axle_tilt(ekf: ESEKF, geom: ImuGeometry) -> AxleTilt | None:
             return None
         cols.append(col)
         eps.append(float(c.value[0]))
-    return AxleTilt(np.array(axle_basis(geom.axle_b)), np.array(eps), np.array(cols, dtype=np.int64), ekf.dim)
+    return AxleTilt(geom.tilt_basis, np.array(eps), np.array(cols, dtype=np.int64), ekf.dim)
 
 
 def axle_yaw_lever(q_nb: np.ndarray, axle_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -268,7 +268,7 @@ class HeadingIncrement:
         if self.axle_std > 0.0 and any(k.key == AXLE_KEYS[0] for k in ekf.clones):
             g1, dg1 = axle_yaw_lever(ekf.x.q_nb, self.geom.axle_b)
             dg = g1 - c.data["g"]  # the clone's g is a number (its attitude error: second order)
-            for k, e in zip(AXLE_KEYS, axle_basis(self.geom.axle_b), strict=True):
+            for k, e in zip(AXLE_KEYS, self.geom.tilt_basis, strict=True):
                 col_a, ca = ekf.clone_index(k)
                 eps = float(ca.value[0])
                 pred -= eps * float(e @ dg)
